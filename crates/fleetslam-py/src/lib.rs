@@ -1,0 +1,202 @@
+// pyo3 0.22 macros test a `gil-refs` feature this crate does not declare.
+#![allow(unexpected_cfgs)]
+
+//! Python bindings: type conversion and errors to exceptions, nothing else.
+//! Long work runs with the GIL released.
+
+use fleetslam::config::Config;
+use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog};
+use fleetslam::slam::{SingleRobotMapper, SlamError};
+use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
+create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
+
+fn to_py_err(e: SlamError) -> PyErr {
+    match e {
+        SlamError::Parse(e) => LogFormatError::new_err(e.to_string()),
+        SlamError::Config(e) => ConfigError::new_err(e.to_string()),
+        e @ SlamError::NoScans { .. } => LogFormatError::new_err(e.to_string()),
+    }
+}
+
+/// The defaults of every config section, as TOML.
+#[pyfunction]
+fn default_config_toml() -> String {
+    Config::default().to_toml()
+}
+
+/// Parses a TOML config over the defaults and returns the complete config as TOML.
+#[pyfunction]
+#[pyo3(signature = (text, source_name = "config"))]
+fn resolve_config(text: &str, source_name: &str) -> PyResult<String> {
+    Config::from_toml(text, source_name).map(|c| c.to_toml()).map_err(|e| ConfigError::new_err(e.to_string()))
+}
+
+/// A parsed CARMEN log.
+#[pyclass(frozen, name = "CarmenLog")]
+struct PyCarmenLog {
+    inner: Arc<CarmenLog>,
+}
+
+#[pymethods]
+impl PyCarmenLog {
+    #[getter]
+    fn source(&self) -> String {
+        self.inner.source.clone()
+    }
+    #[getter]
+    fn scan_count(&self) -> usize {
+        self.inner.scans.len()
+    }
+    #[getter]
+    fn odometry_count(&self) -> usize {
+        self.inner.odometry.len()
+    }
+    #[getter]
+    fn detection_count(&self) -> usize {
+        self.inner.detections.len()
+    }
+    #[getter]
+    fn line_count(&self) -> usize {
+        self.inner.line_count
+    }
+    /// Message type -> number of lines skipped.
+    #[getter]
+    fn skipped<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new_bound(py);
+        for (k, v) in &self.inner.skipped {
+            d.set_item(k, v)?;
+        }
+        Ok(d)
+    }
+    /// Stamps (s) of one laser's scans.
+    fn scan_stamps<'py>(&self, py: Python<'py>, laser_id: u8) -> Bound<'py, PyArray1<f64>> {
+        let v: Vec<f64> = self.inner.scans_of(laser_id).iter().map(|s| s.stamp_secs).collect();
+        PyArray1::from_vec_bound(py, v)
+    }
+    /// The odometry pose (x, y, theta) at each of one laser's scans.
+    fn scan_odometry<'py>(&self, py: Python<'py>, laser_id: u8) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let scans = self.inner.scans_of(laser_id);
+        let poses = self.inner.scan_odometry(&scans).map_err(|e| LogFormatError::new_err(e.to_string()))?;
+        Ok(poses_array(py, &poses))
+    }
+}
+
+fn poses_array<'py>(py: Python<'py>, poses: &[fleetslam::Pose2]) -> Bound<'py, PyArray2<f64>> {
+    let flat: Vec<f64> = poses.iter().flat_map(|p| [p.x, p.y, p.theta]).collect();
+    let a = PyArray1::from_vec_bound(py, flat);
+    a.reshape([poses.len(), 3]).unwrap_or_else(|_| PyArray2::zeros_bound(py, [0, 3], false))
+}
+
+/// Reads a CARMEN log (.clf, .log, or their .gz forms).
+#[pyfunction]
+fn read_carmen(py: Python<'_>, path: PathBuf) -> PyResult<PyCarmenLog> {
+    let log = py
+        .allow_threads(|| read_carmen_log(&path))
+        .map_err(|e| match e {
+            fleetslam::io::carmen::ParseError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
+            e => LogFormatError::new_err(e.to_string()),
+        })?;
+    Ok(PyCarmenLog { inner: Arc::new(log) })
+}
+
+/// Single-robot SLAM over a log, driven in chunks by `step`.
+#[pyclass(name = "Mapper")]
+struct PyMapper {
+    inner: SingleRobotMapper,
+}
+
+#[pymethods]
+impl PyMapper {
+    #[new]
+    #[pyo3(signature = (log, config_toml = "", config_source = "config"))]
+    fn new(log: &PyCarmenLog, config_toml: &str, config_source: &str) -> PyResult<Self> {
+        let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
+        let inner = SingleRobotMapper::new(&log.inner, config).map_err(to_py_err)?;
+        Ok(PyMapper { inner })
+    }
+
+    /// Reads up to `max_scans` more scans (GIL released); returns how many.
+    fn step(&mut self, py: Python<'_>, max_scans: usize) -> usize {
+        let inner = &mut self.inner;
+        py.allow_threads(|| inner.step(max_scans))
+    }
+
+    #[getter]
+    fn done(&self) -> bool {
+        self.inner.done()
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
+    #[getter]
+    fn config_toml(&self) -> String {
+        self.inner.config().to_toml()
+    }
+
+    /// (stamps (N,), poses (N, 3)) of every scan read so far; poses are the best
+    /// particle's, chained by odometry between the scans it processed.
+    fn trajectory<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>) {
+        let poses = self.inner.trajectory();
+        let stamps: Vec<f64> = self.inner.records()[..poses.len()].iter().map(|r| r.stamp_secs).collect();
+        (PyArray1::from_vec_bound(py, stamps), poses_array(py, &poses))
+    }
+
+    /// Indices of the scans on the best particle's path.
+    fn used_indices<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
+        let v: Vec<u64> = self.inner.used_indices().into_iter().map(|i| i as u64).collect();
+        PyArray1::from_vec_bound(py, v)
+    }
+
+    /// The best particle's map: (log_odds (H, W) float32 with row 0 the lowest y and
+    /// 0.0 for unknown, resolution_m, (origin_x_m, origin_y_m)).
+    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {
+        let grid = self.inner.best_map();
+        let (data, w, h, (cx, cy)) = grid.to_dense();
+        let res = grid.resolution_m();
+        let a = PyArray1::from_vec_bound(py, data).reshape([h, w])?;
+        Ok((a, res, (cx as f64 * res, cy as f64 * res)))
+    }
+
+    /// Counts, timings and grid memory.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.stats();
+        let d = PyDict::new_bound(py);
+        d.set_item("scans_total", self.inner.len())?;
+        d.set_item("scans_read", s.scans_read)?;
+        d.set_item("scans_used", s.scans_used)?;
+        d.set_item("resamples", s.resamples)?;
+        d.set_item("effective_sample_size", self.inner.filter().stats.last_effective_sample_size)?;
+        d.set_item("update_secs", PyArray1::from_vec_bound(py, s.update_secs))?;
+        let m = self.inner.grid_memory();
+        let g = PyDict::new_bound(py);
+        g.set_item("tile_refs", m.tile_refs)?;
+        g.set_item("unique_tiles", m.unique_tiles)?;
+        g.set_item("shared_tiles", m.shared_tiles)?;
+        g.set_item("tile_bytes", m.tile_bytes)?;
+        g.set_item("slot_bytes", m.slot_bytes)?;
+        d.set_item("grid", g)?;
+        Ok(d)
+    }
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("LogFormatError", m.py().get_type_bound::<LogFormatError>())?;
+    m.add("ConfigError", m.py().get_type_bound::<ConfigError>())?;
+    m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
+    m.add_function(wrap_pyfunction!(read_carmen, m)?)?;
+    m.add_class::<PyCarmenLog>()?;
+    m.add_class::<PyMapper>()?;
+    Ok(())
+}

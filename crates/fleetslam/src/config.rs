@@ -1,0 +1,335 @@
+//! One config section per component, with every default in this file.
+//!
+//! `fleetslam config` prints `Config::default()` as TOML; a user's TOML overrides any
+//! subset of it, and every run writes the config it used beside its outputs.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub input: InputConfig,
+    pub decimation: DecimationConfig,
+    pub motion: MotionConfig,
+    pub sensor: SensorConfig,
+    pub refine: RefineConfig,
+    pub grid: GridConfig,
+    pub filter: FilterConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            input: InputConfig::default(),
+            decimation: DecimationConfig::default(),
+            motion: MotionConfig::default(),
+            sensor: SensorConfig::default(),
+            refine: RefineConfig::default(),
+            grid: GridConfig::default(),
+            filter: FilterConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{source_name}: {message}")]
+    Parse { source_name: String, message: String },
+    #[error("{source_name}: [{section}] {field}: {message}")]
+    Invalid { source_name: String, section: &'static str, field: &'static str, message: String },
+}
+
+impl Config {
+    /// Parses a TOML text (any subset of the sections) over the defaults and checks it.
+    pub fn from_toml(text: &str, source_name: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| {
+            let (line, col) = e
+                .span()
+                .map(|s| line_col(text, s.start))
+                .unwrap_or((0, 0));
+            ConfigError::Parse {
+                source_name: source_name.to_string(),
+                message: format!("line {line}, column {col}: {}", e.message()),
+            }
+        })?;
+        config.validate(source_name)?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# config could not be written: {e}\n"))
+    }
+
+    pub fn validate(&self, source_name: &str) -> Result<(), ConfigError> {
+        let bad = |section, field, message: &str| {
+            Err(ConfigError::Invalid { source_name: source_name.to_string(), section, field, message: message.to_string() })
+        };
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        if !positive(self.grid.resolution_m) || self.grid.resolution_m > 10.0 {
+            return bad("grid", "resolution_m", "must be in (0, 10] metres");
+        }
+        if !(self.grid.occupied_log_odds > 0.0) {
+            return bad("grid", "occupied_log_odds", "must be > 0");
+        }
+        if !(self.grid.free_log_odds < 0.0) {
+            return bad("grid", "free_log_odds", "must be < 0");
+        }
+        if !(self.grid.clamp_log_odds > 0.0) {
+            return bad("grid", "clamp_log_odds", "must be > 0");
+        }
+        if self.filter.particles == 0 || self.filter.particles > 1_000_000 {
+            return bad("filter", "particles", "must be between 1 and 1000000");
+        }
+        if !(0.0..=1.0).contains(&self.filter.resample_threshold) {
+            return bad("filter", "resample_threshold", "must be in [0, 1]");
+        }
+        for (field, v) in [
+            ("translation_noise_per_m", self.motion.translation_noise_per_m),
+            ("translation_noise_per_rad", self.motion.translation_noise_per_rad),
+            ("rotation_noise_per_rad", self.motion.rotation_noise_per_rad),
+            ("rotation_noise_per_m", self.motion.rotation_noise_per_m),
+            ("min_translation_noise_m", self.motion.min_translation_noise_m),
+            ("min_rotation_noise_rad", self.motion.min_rotation_noise_rad),
+        ] {
+            if !non_negative(v) {
+                return bad("motion", field, "must be a finite number >= 0");
+            }
+        }
+        if !positive(self.sensor.usable_range_m) {
+            return bad("sensor", "usable_range_m", "must be > 0");
+        }
+        if !positive(self.sensor.hit_sigma_m) {
+            return bad("sensor", "hit_sigma_m", "must be > 0");
+        }
+        if !non_negative(self.sensor.search_radius_m) || self.sensor.search_radius_m > 2.0 {
+            return bad("sensor", "search_radius_m", "must be in [0, 2] metres");
+        }
+        if self.sensor.beam_step == 0 {
+            return bad("sensor", "beam_step", "must be >= 1");
+        }
+        if !(self.sensor.random_likelihood > 0.0 && self.sensor.random_likelihood < 1.0) {
+            return bad("sensor", "random_likelihood", "must be in (0, 1)");
+        }
+        if !(self.sensor.unknown_likelihood > 0.0 && self.sensor.unknown_likelihood <= 1.0) {
+            return bad("sensor", "unknown_likelihood", "must be in (0, 1]");
+        }
+        if !positive(self.sensor.likelihood_scale) {
+            return bad("sensor", "likelihood_scale", "must be > 0");
+        }
+        if !positive(self.refine.linear_step_m) || self.refine.linear_step_m > 1.0 {
+            return bad("refine", "linear_step_m", "must be in (0, 1] metres");
+        }
+        if !positive(self.refine.angular_step_rad) || self.refine.angular_step_rad > 1.0 {
+            return bad("refine", "angular_step_rad", "must be in (0, 1] radians");
+        }
+        if self.refine.halvings > 10 {
+            return bad("refine", "halvings", "must be at most 10");
+        }
+        if !non_negative(self.decimation.min_distance_m) {
+            return bad("decimation", "min_distance_m", "must be >= 0");
+        }
+        if !non_negative(self.decimation.min_rotation_rad) {
+            return bad("decimation", "min_rotation_rad", "must be >= 0");
+        }
+        Ok(())
+    }
+}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+    (line, col)
+}
+
+/// Which scans enter the log reader's output.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputConfig {
+    /// 1 = front laser (FLASER, ROBOTLASER1, RAWLASER1), 2 = rear laser.
+    pub laser_id: u8,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        InputConfig { laser_id: 1 }
+    }
+}
+
+/// A scan enters the filter once the robot has moved this far since the last one
+/// that did (the paper uses one scan per 0.1 m).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DecimationConfig {
+    pub min_distance_m: f64,
+    pub min_rotation_rad: f64,
+}
+
+impl Default for DecimationConfig {
+    fn default() -> Self {
+        DecimationConfig { min_distance_m: 0.1, min_rotation_rad: 0.1 }
+    }
+}
+
+/// The action model A: Gaussian noise on the odometry increment, with standard
+/// deviations that grow with the distance and angle travelled.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotionConfig {
+    /// Translation std per metre travelled (m/m).
+    pub translation_noise_per_m: f64,
+    /// Translation std per radian turned (m/rad).
+    pub translation_noise_per_rad: f64,
+    /// Rotation std per radian turned (rad/rad).
+    pub rotation_noise_per_rad: f64,
+    /// Rotation std per metre travelled (rad/m).
+    pub rotation_noise_per_m: f64,
+    /// Floors on the stds, so a robot standing still still explores a little.
+    pub min_translation_noise_m: f64,
+    pub min_rotation_noise_rad: f64,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        MotionConfig {
+            translation_noise_per_m: 0.1,
+            translation_noise_per_rad: 0.02,
+            rotation_noise_per_rad: 0.1,
+            rotation_noise_per_m: 0.05,
+            min_translation_noise_m: 0.005,
+            min_rotation_noise_rad: 0.005,
+        }
+    }
+}
+
+/// The sensor model S, evaluated at the beam end points against the particle's map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Readings beyond this are not end points; they only clear space up to it.
+    pub usable_range_m: f64,
+    /// Use every n-th beam in S (M uses every beam).
+    pub beam_step: usize,
+    /// Std of the end point's distance to the nearest occupied cell.
+    pub hit_sigma_m: f64,
+    /// How far around the end point to look for an occupied cell.
+    pub search_radius_m: f64,
+    /// Likelihood floor of a beam that hits nothing known to be occupied.
+    pub random_likelihood: f64,
+    /// Likelihood of a beam whose end point lies in unobserved space.
+    pub unknown_likelihood: f64,
+    /// Exponent on the scan likelihood: beams are not independent, so their product
+    /// is far too peaked (a common tempering of the RBPF weights).
+    pub likelihood_scale: f64,
+    /// Whether readings at max range clear the space along the beam.
+    pub clear_on_no_return: bool,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        SensorConfig {
+            usable_range_m: 30.0,
+            beam_step: 2,
+            hit_sigma_m: 0.05,
+            search_radius_m: 0.15,
+            random_likelihood: 0.05,
+            unknown_likelihood: 0.1,
+            likelihood_scale: 0.3,
+            clear_on_no_return: false,
+        }
+    }
+}
+
+/// Each particle's drawn pose is refined by climbing the sensor model against its own
+/// map (see `models/refine.rs`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineConfig {
+    pub enabled: bool,
+    /// First step sizes; each round halves them.
+    pub linear_step_m: f64,
+    pub angular_step_rad: f64,
+    pub halvings: u32,
+    /// Bound on sensor-model evaluations per particle and update.
+    pub max_evaluations: u32,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        RefineConfig { enabled: true, linear_step_m: 0.05, angular_step_rad: 0.02, halvings: 3, max_evaluations: 60 }
+    }
+}
+
+/// The occupancy grid and the map update M.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GridConfig {
+    pub resolution_m: f64,
+    /// Log-odds added at a beam's end point.
+    pub occupied_log_odds: f32,
+    /// Log-odds added to cells a beam passes through.
+    pub free_log_odds: f32,
+    /// Cells saturate at +/- this, so the map can still change its mind.
+    pub clamp_log_odds: f32,
+    /// Cells above this log-odds count as occupied in S.
+    pub occupied_threshold_log_odds: f32,
+}
+
+impl Default for GridConfig {
+    fn default() -> Self {
+        GridConfig {
+            resolution_m: 0.05,
+            occupied_log_odds: 0.85,
+            free_log_odds: -0.4,
+            clamp_log_odds: 6.0,
+            occupied_threshold_log_odds: 0.5,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FilterConfig {
+    pub particles: usize,
+    /// Resample when the effective sample size falls below this fraction of N.
+    pub resample_threshold: f64,
+    pub seed: u64,
+    /// Update particles in parallel (results are identical either way).
+    pub parallel: bool,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig { particles: 30, resample_threshold: 0.5, seed: 1, parallel: true }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let text = Config::default().to_toml();
+        let back = Config::from_toml(&text, "defaults").expect("defaults parse");
+        assert_eq!(back, Config::default());
+    }
+
+    #[test]
+    fn partial_toml_overrides_only_what_it_names() {
+        let c = Config::from_toml("[filter]\nparticles = 77\n", "t.toml").expect("parses");
+        assert_eq!(c.filter.particles, 77);
+        assert_eq!(c.grid, GridConfig::default());
+    }
+
+    #[test]
+    fn errors_name_the_place() {
+        let e = Config::from_toml("[filter]\nparticles = \"many\"\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("t.toml") && e.contains("line 2"), "{e}");
+        let e = Config::from_toml("[grid]\nresolution_m = -1.0\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("[grid] resolution_m"), "{e}");
+        let e = Config::from_toml("[sensr]\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("sensr"), "{e}");
+    }
+}

@@ -1,0 +1,9 @@
+//! The Rao-Blackwellized particle filter: particles, weights, resampling, ancestry.
+
+pub mod ancestry;
+pub mod particles;
+pub mod resample;
+pub mod rng;
+
+pub use ancestry::PathNode;
+pub use particles::{Motion, Particle, ParticleFilter, RobotInstance};

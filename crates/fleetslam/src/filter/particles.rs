@@ -1,0 +1,251 @@
+//! Particles and one filter update (the paper's `update_filter`, eq. 2 and 4).
+//!
+//! Each particle holds one pose per robot instance and one occupancy grid shared by
+//! all of them. A single robot is the case of one instance; the team filter adds
+//! causal and acausal instances as robots join.
+
+use crate::config::{Config, GridConfig, RefineConfig};
+use crate::filter::ancestry::PathNode;
+use crate::filter::resample::{effective_sample_size, normalized_weights, systematic};
+use crate::filter::rng::{stream, RESAMPLE_LANE};
+use crate::geometry::Pose2;
+use crate::grid::{GridMemory, TiledGrid};
+use crate::models::{integrate_scan, refine_pose, MotionModel, PreparedScan, SensorModel};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// One robot instance inside one particle: its pose and the path that led there.
+#[derive(Clone, Debug)]
+pub struct RobotInstance {
+    pub pose: Pose2,
+    pub path: Option<Arc<PathNode>>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Particle {
+    pub instances: Vec<RobotInstance>,
+    pub map: TiledGrid,
+    pub log_weight: f64,
+}
+
+/// How an instance moved since its last update.
+#[derive(Clone, Copy, Debug)]
+pub enum Motion {
+    /// No motion model step (the first record of an instance).
+    Stay,
+    /// A causal instance: A applied to this odometry increment.
+    Forward(Pose2),
+    /// An acausal instance driving back in time: Ā applied to the increment that led
+    /// *to* its current record.
+    Reverse(Pose2),
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct FilterStats {
+    pub updates: u64,
+    pub resamples: u64,
+    pub last_effective_sample_size: f64,
+}
+
+pub struct ParticleFilter {
+    pub particles: Vec<Particle>,
+    motion: MotionModel,
+    sensor: SensorModel,
+    grid: GridConfig,
+    refine: RefineConfig,
+    seed: u64,
+    step: u64,
+    resample_threshold: f64,
+    parallel: bool,
+    pub stats: FilterStats,
+}
+
+impl ParticleFilter {
+    /// A filter of `config.filter.particles` particles with empty maps and no robot
+    /// instances yet.
+    pub fn new(config: &Config) -> Self {
+        let empty = Particle { instances: Vec::new(), map: TiledGrid::new(config.grid.resolution_m), log_weight: 0.0 };
+        ParticleFilter {
+            particles: vec![empty; config.filter.particles],
+            motion: MotionModel::new(config.motion.clone()),
+            sensor: SensorModel::new(&config.sensor, &config.grid),
+            grid: config.grid.clone(),
+            refine: config.refine.clone(),
+            seed: config.filter.seed,
+            step: 0,
+            resample_threshold: config.filter.resample_threshold,
+            parallel: config.filter.parallel,
+            stats: FilterStats::default(),
+        }
+    }
+
+    /// Adds a robot instance to every particle, at a pose computed per particle (eq. 6
+    /// and 8: the observer's pose in that particle composed with the measured relative
+    /// pose). Returns the instance's index.
+    pub fn add_instance(&mut self, pose_in: impl Fn(&Particle) -> Pose2) -> usize {
+        for p in &mut self.particles {
+            let pose = pose_in(p);
+            p.instances.push(RobotInstance { pose, path: None });
+        }
+        self.particles.first().map(|p| p.instances.len() - 1).unwrap_or(0)
+    }
+
+    /// One update of one instance with one record: predict with the action model,
+    /// weigh with the sensor model, resample if the effective sample size is low, add
+    /// the scan to the map, and extend the instance's path with `tag`.
+    pub fn update(&mut self, instance: usize, motion: Motion, scan: &PreparedScan, tag: u32) {
+        let step = self.step;
+        self.step += 1;
+        self.stats.updates += 1;
+        let (seed, motion_model, sensor, refine) = (self.seed, &self.motion, &self.sensor, &self.refine);
+
+        // Predict (A or Ā, then the scan-matching refinement) and weigh (S against
+        // the particle's own map, before M sees the scan).
+        for_each_particle(&mut self.particles, self.parallel, |i, p| {
+            let Some(robot) = p.instances.get_mut(instance) else { return };
+            let mut rng = stream(seed, step, i as u64);
+            let drawn = match motion {
+                Motion::Stay => robot.pose,
+                Motion::Forward(u) => motion_model.sample_forward(&robot.pose, &u, &mut rng),
+                Motion::Reverse(u) => motion_model.sample_reverse(&robot.pose, &u, &mut rng),
+            };
+            let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, scan);
+            robot.pose = pose;
+            p.log_weight += log_likelihood;
+        });
+
+        // Resample only when the weights have degenerated.
+        let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
+        let weights = normalized_weights(&log_weights);
+        let ess = effective_sample_size(&weights);
+        self.stats.last_effective_sample_size = ess;
+        if ess < self.resample_threshold * self.particles.len() as f64 {
+            let parents = systematic(&weights, &mut stream(seed, step, RESAMPLE_LANE));
+            self.particles = parents
+                .iter()
+                .map(|&k| Particle { log_weight: 0.0, ..self.particles[k].clone() })
+                .collect();
+            self.stats.resamples += 1;
+        } else {
+            for (p, w) in self.particles.iter_mut().zip(&weights) {
+                p.log_weight = w.ln();
+            }
+        }
+
+        // Map update M and the path.
+        let grid = &self.grid;
+        for_each_particle(&mut self.particles, self.parallel, |_, p| {
+            let Some(robot) = p.instances.get_mut(instance) else { return };
+            let pose = robot.pose;
+            robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
+            integrate_scan(&mut p.map, grid, &pose, scan);
+        });
+    }
+
+    /// Index of the particle with the highest weight (the first, on ties).
+    pub fn best_index(&self) -> usize {
+        let mut best = 0;
+        for (i, p) in self.particles.iter().enumerate() {
+            if p.log_weight > self.particles[best].log_weight {
+                best = i;
+            }
+        }
+        best
+    }
+
+    pub fn best(&self) -> &Particle {
+        &self.particles[self.best_index()]
+    }
+
+    pub fn grid_memory(&self) -> GridMemory {
+        TiledGrid::memory(self.particles.iter().map(|p| &p.map))
+    }
+}
+
+/// Runs `f` on every particle, in parallel or not; `f` draws only from streams keyed
+/// by the particle's index, so both give the same result.
+fn for_each_particle(particles: &mut [Particle], parallel: bool, f: impl Fn(usize, &mut Particle) + Sync + Send) {
+    if parallel {
+        particles.par_iter_mut().enumerate().for_each(|(i, p)| f(i, p));
+    } else {
+        particles.iter_mut().enumerate().for_each(|(i, p)| f(i, p));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn corridor_scan(cfg: &Config) -> PreparedScan {
+        // A robot in a corridor 2 m wide: beams to both walls.
+        let ranges: Vec<f32> = (0..181)
+            .map(|i| {
+                let a = -std::f64::consts::FRAC_PI_2 + i as f64 * std::f64::consts::PI / 180.0;
+                let s = a.sin().abs().max(1e-3);
+                (1.0 / s).min(8.0) as f32
+            })
+            .collect();
+        PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, std::f64::consts::PI / 180.0, 81.9, &Pose2::IDENTITY, &cfg.sensor)
+    }
+
+    fn run(parallel: bool) -> Vec<(Pose2, f64)> {
+        let mut cfg = Config::default();
+        cfg.filter.particles = 40;
+        cfg.filter.parallel = parallel;
+        cfg.filter.seed = 11;
+        let mut f = ParticleFilter::new(&cfg);
+        f.add_instance(|_| Pose2::IDENTITY);
+        let scan = corridor_scan(&cfg);
+        f.update(0, Motion::Stay, &scan, 0);
+        for t in 1..30 {
+            f.update(0, Motion::Forward(Pose2::new(0.0, 0.0, 0.0)), &scan, t);
+        }
+        f.particles.iter().map(|p| (p.instances[0].pose, p.log_weight)).collect()
+    }
+
+    #[test]
+    fn parallel_and_serial_runs_are_identical() {
+        assert_eq!(run(true).iter().map(|x| format!("{x:?}")).collect::<Vec<_>>(),
+                   run(false).iter().map(|x| format!("{x:?}")).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn resampling_shares_maps_and_paths() {
+        let mut cfg = Config::default();
+        cfg.filter.particles = 50;
+        cfg.filter.resample_threshold = 1.0; // resample every step
+        let mut f = ParticleFilter::new(&cfg);
+        f.add_instance(|_| Pose2::IDENTITY);
+        let scan = corridor_scan(&cfg);
+        // Drive 30 m down the corridor: the tiles left behind are no longer written,
+        // so after resampling the particles share them.
+        for t in 0..30 {
+            let m = if t == 0 { Motion::Stay } else { Motion::Forward(Pose2::new(1.0, 0.0, 0.0)) };
+            f.update(0, m, &scan, t);
+        }
+        assert!(f.stats.resamples >= 29);
+        let mem = f.grid_memory();
+        assert!(mem.shared_tiles > 0 && mem.unique_tiles * 2 < mem.tile_refs, "{mem:?}");
+        let path = PathNode::path(&f.best().instances[0].path);
+        assert_eq!(path.len(), 30);
+        assert_eq!(path.iter().map(|x| x.0).collect::<Vec<_>>(), (0..30).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn the_filter_holds_a_pose_against_noisy_odometry() {
+        // Odometry says the robot turns 0.05 rad per step; the scan says it stays put.
+        // The filter should follow the scan.
+        let mut cfg = Config::default();
+        cfg.filter.particles = 100;
+        cfg.motion.rotation_noise_per_rad = 1.0;
+        let mut f = ParticleFilter::new(&cfg);
+        f.add_instance(|_| Pose2::IDENTITY);
+        let scan = corridor_scan(&cfg);
+        f.update(0, Motion::Stay, &scan, 0);
+        for t in 1..20 {
+            f.update(0, Motion::Forward(Pose2::new(0.0, 0.0, 0.05)), &scan, t);
+        }
+        let theta = f.best().instances[0].pose.theta;
+        assert!(theta.abs() < 0.25, "heading {theta} should stay near 0, odometry alone gives 0.95");
+    }
+}

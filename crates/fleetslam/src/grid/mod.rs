@@ -1,0 +1,335 @@
+//! Tiled log-odds occupancy grid, tiles shared copy-on-write between particles.
+//!
+//! The grid is a dense, growable rectangle of tile slots. Each slot holds an
+//! `Arc<Tile>` (or nothing, for never-touched space). Cloning a grid clones the slot
+//! vector, that is one pointer per tile; the first write to a tile that another grid
+//! still shares clones just that tile (`Arc::make_mut`). This is GMapping's patch map
+//! with reference counting, minus its manual bookkeeping.
+
+use std::collections::HashSet;
+use std::sync::Arc;
+
+/// Cells per tile side (a power of two, so cell -> tile is a shift).
+pub const TILE_BITS: u32 = 5;
+pub const TILE_SIZE: usize = 1 << TILE_BITS;
+const TILE_MASK: i32 = (TILE_SIZE as i32) - 1;
+/// Slots added beyond the requested area when the grid grows, so growth is rare.
+const GROW_MARGIN_TILES: i32 = 4;
+
+/// A square of log-odds cells; 0.0 means never observed.
+#[derive(Clone, Debug)]
+pub struct Tile {
+    pub cells: [f32; TILE_SIZE * TILE_SIZE],
+}
+
+impl Tile {
+    fn empty() -> Self {
+        Tile { cells: [0.0; TILE_SIZE * TILE_SIZE] }
+    }
+}
+
+/// An integer cell coordinate: `floor(world / resolution)`.
+pub type Cell = (i32, i32);
+
+#[derive(Clone, Debug)]
+pub struct TiledGrid {
+    resolution_m: f64,
+    /// Tile coordinate of slot (0, 0).
+    tile_x0: i32,
+    tile_y0: i32,
+    tiles_w: i32,
+    tiles_h: i32,
+    slots: Vec<Option<Arc<Tile>>>,
+}
+
+/// Memory figures over a set of grids, counting each shared tile once.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GridMemory {
+    /// Tile references held by all grids together (what full copies would store).
+    pub tile_refs: usize,
+    /// Distinct tiles alive.
+    pub unique_tiles: usize,
+    /// Distinct tiles referenced by more than one grid.
+    pub shared_tiles: usize,
+    /// Bytes of the distinct tiles.
+    pub tile_bytes: usize,
+    /// Bytes of the slot vectors (pointers).
+    pub slot_bytes: usize,
+}
+
+impl TiledGrid {
+    pub fn new(resolution_m: f64) -> Self {
+        TiledGrid { resolution_m, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0, slots: Vec::new() }
+    }
+
+    pub fn resolution_m(&self) -> f64 {
+        self.resolution_m
+    }
+
+    #[inline]
+    pub fn cell_of(&self, x_m: f64, y_m: f64) -> Cell {
+        ((x_m / self.resolution_m).floor() as i32, (y_m / self.resolution_m).floor() as i32)
+    }
+
+    /// World coordinates of a cell's centre.
+    #[inline]
+    pub fn cell_center(&self, cell: Cell) -> (f64, f64) {
+        ((cell.0 as f64 + 0.5) * self.resolution_m, (cell.1 as f64 + 0.5) * self.resolution_m)
+    }
+
+    #[inline]
+    fn slot_index(&self, tx: i32, ty: i32) -> Option<usize> {
+        let sx = tx - self.tile_x0;
+        let sy = ty - self.tile_y0;
+        if sx < 0 || sy < 0 || sx >= self.tiles_w || sy >= self.tiles_h {
+            return None;
+        }
+        Some((sy * self.tiles_w + sx) as usize)
+    }
+
+    /// Log-odds of a cell; 0.0 for cells never observed.
+    #[inline]
+    pub fn get(&self, cell: Cell) -> f32 {
+        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+        match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
+            Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize],
+            None => 0.0,
+        }
+    }
+
+    /// Makes sure the slot rectangle covers the cells from `min` to `max` (inclusive).
+    pub fn ensure_covers(&mut self, min: Cell, max: Cell) {
+        let (tx_min, ty_min) = (min.0 >> TILE_BITS, min.1 >> TILE_BITS);
+        let (tx_max, ty_max) = (max.0 >> TILE_BITS, max.1 >> TILE_BITS);
+        if self.tiles_w > 0
+            && tx_min >= self.tile_x0
+            && ty_min >= self.tile_y0
+            && tx_max < self.tile_x0 + self.tiles_w
+            && ty_max < self.tile_y0 + self.tiles_h
+        {
+            return;
+        }
+        let (nx0, ny0, nx1, ny1) = if self.tiles_w == 0 {
+            (tx_min - GROW_MARGIN_TILES, ty_min - GROW_MARGIN_TILES, tx_max + GROW_MARGIN_TILES, ty_max + GROW_MARGIN_TILES)
+        } else {
+            let grow = |lo_req: i32, lo: i32| if lo_req < lo { lo_req - GROW_MARGIN_TILES } else { lo };
+            let grow_hi = |hi_req: i32, hi: i32| if hi_req > hi { hi_req + GROW_MARGIN_TILES } else { hi };
+            (
+                grow(tx_min, self.tile_x0),
+                grow(ty_min, self.tile_y0),
+                grow_hi(tx_max, self.tile_x0 + self.tiles_w - 1),
+                grow_hi(ty_max, self.tile_y0 + self.tiles_h - 1),
+            )
+        };
+        let (new_w, new_h) = (nx1 - nx0 + 1, ny1 - ny0 + 1);
+        let mut slots: Vec<Option<Arc<Tile>>> = vec![None; (new_w * new_h) as usize];
+        for sy in 0..self.tiles_h {
+            for sx in 0..self.tiles_w {
+                let old = (sy * self.tiles_w + sx) as usize;
+                let (tx, ty) = (self.tile_x0 + sx, self.tile_y0 + sy);
+                let new = ((ty - ny0) * new_w + (tx - nx0)) as usize;
+                slots[new] = self.slots[old].take();
+            }
+        }
+        self.slots = slots;
+        self.tile_x0 = nx0;
+        self.tile_y0 = ny0;
+        self.tiles_w = new_w;
+        self.tiles_h = new_h;
+    }
+
+    /// Adds `delta` to a cell's log-odds and clamps it to [-clamp, clamp]. Grows the
+    /// grid if needed; clones the tile first if another grid shares it.
+    #[inline]
+    pub fn add(&mut self, cell: Cell, delta: f32, clamp: f32) {
+        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+        let index = match self.slot_index(tx, ty) {
+            Some(i) => i,
+            None => {
+                self.ensure_covers(cell, cell);
+                match self.slot_index(tx, ty) {
+                    Some(i) => i,
+                    None => return, // unreachable: ensure_covers just covered it
+                }
+            }
+        };
+        let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
+        let c = &mut tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize];
+        let v = (*c + delta).clamp(-clamp, clamp);
+        // Keep 0.0 for "never observed": an observed cell that sums back to zero is
+        // nudged off it.
+        *c = if v == 0.0 { f32::EPSILON.copysign(delta) } else { v };
+    }
+
+    /// Number of tiles this grid holds.
+    pub fn tile_count(&self) -> usize {
+        self.slots.iter().filter(|s| s.is_some()).count()
+    }
+
+    /// Whether the tile holding `cell` is the very same allocation in both grids.
+    pub fn shares_tile_with(&self, other: &TiledGrid, cell: Cell) -> bool {
+        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+        let a = self.slot_index(tx, ty).and_then(|i| self.slots[i].as_ref());
+        let b = other.slot_index(tx, ty).and_then(|i| other.slots[i].as_ref());
+        matches!((a, b), (Some(a), Some(b)) if Arc::ptr_eq(a, b))
+    }
+
+    /// Cell range (inclusive) of the allocated tiles, or None for an empty grid.
+    pub fn bounds(&self) -> Option<(Cell, Cell)> {
+        let mut lo = (i32::MAX, i32::MAX);
+        let mut hi = (i32::MIN, i32::MIN);
+        for sy in 0..self.tiles_h {
+            for sx in 0..self.tiles_w {
+                if self.slots[(sy * self.tiles_w + sx) as usize].is_some() {
+                    let (tx, ty) = (self.tile_x0 + sx, self.tile_y0 + sy);
+                    lo = (lo.0.min(tx), lo.1.min(ty));
+                    hi = (hi.0.max(tx), hi.1.max(ty));
+                }
+            }
+        }
+        if lo.0 == i32::MAX {
+            return None;
+        }
+        let t = TILE_SIZE as i32;
+        Some(((lo.0 * t, lo.1 * t), (hi.0 * t + t - 1, hi.1 * t + t - 1)))
+    }
+
+    /// The observed part of the grid as a dense row-major array of log-odds
+    /// (row 0 = lowest y), cropped to observed cells. Returns the array, its width and
+    /// height, and the cell of element (0, 0). Empty grid: width = height = 0.
+    pub fn to_dense(&self) -> (Vec<f32>, usize, usize, Cell) {
+        let Some((lo, hi)) = self.bounds() else {
+            return (Vec::new(), 0, 0, (0, 0));
+        };
+        // Crop to observed cells.
+        let (mut cx0, mut cy0, mut cx1, mut cy1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+        for cy in lo.1..=hi.1 {
+            for cx in lo.0..=hi.0 {
+                if self.get((cx, cy)) != 0.0 {
+                    cx0 = cx0.min(cx);
+                    cy0 = cy0.min(cy);
+                    cx1 = cx1.max(cx);
+                    cy1 = cy1.max(cy);
+                }
+            }
+        }
+        if cx0 == i32::MAX {
+            return (Vec::new(), 0, 0, (0, 0));
+        }
+        let (w, h) = ((cx1 - cx0 + 1) as usize, (cy1 - cy0 + 1) as usize);
+        let mut out = vec![0.0f32; w * h];
+        for (row, cy) in (cy0..=cy1).enumerate() {
+            for (col, cx) in (cx0..=cx1).enumerate() {
+                out[row * w + col] = self.get((cx, cy));
+            }
+        }
+        (out, w, h, (cx0, cy0))
+    }
+
+    /// Memory figures for a set of grids (for example, all particles of a filter).
+    pub fn memory<'a>(grids: impl IntoIterator<Item = &'a TiledGrid>) -> GridMemory {
+        let mut seen: HashSet<*const Tile> = HashSet::new();
+        let mut shared: HashSet<*const Tile> = HashSet::new();
+        let mut m = GridMemory::default();
+        for g in grids {
+            m.slot_bytes += g.slots.len() * std::mem::size_of::<Option<Arc<Tile>>>();
+            for tile in g.slots.iter().flatten() {
+                m.tile_refs += 1;
+                let p = Arc::as_ptr(tile);
+                if !seen.insert(p) {
+                    shared.insert(p);
+                }
+            }
+        }
+        m.unique_tiles = seen.len();
+        m.shared_tiles = shared.len();
+        m.tile_bytes = m.unique_tiles * std::mem::size_of::<Tile>();
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn unknown_cells_read_zero() {
+        let g = TiledGrid::new(0.05);
+        assert_eq!(g.get((0, 0)), 0.0);
+        assert_eq!(g.get((-1000, 5000)), 0.0);
+        assert!(g.bounds().is_none());
+    }
+
+    #[test]
+    fn grows_in_every_direction_and_keeps_values() {
+        let mut g = TiledGrid::new(0.1);
+        let cells = [(0, 0), (500, 3), (-700, -20), (4, -900), (-3, 1200)];
+        for (i, &c) in cells.iter().enumerate() {
+            g.add(c, 1.0 + i as f32, 10.0);
+        }
+        for (i, &c) in cells.iter().enumerate() {
+            assert_eq!(g.get(c), 1.0 + i as f32, "cell {c:?}");
+        }
+        assert_eq!(g.tile_count(), cells.len());
+    }
+
+    #[test]
+    fn clamps_log_odds() {
+        let mut g = TiledGrid::new(0.05);
+        for _ in 0..100 {
+            g.add((3, 3), 1.0, 5.0);
+        }
+        assert_eq!(g.get((3, 3)), 5.0);
+    }
+
+    #[test]
+    fn copy_shares_tiles_and_write_isolates_one_tile() {
+        let mut a = TiledGrid::new(0.05);
+        for x in -100..100 {
+            a.add((x, 7), 0.5, 5.0);
+        }
+        let tiles_before = a.tile_count();
+        let mut b = a.clone();
+        // Copying shares every tile.
+        assert_eq!(TiledGrid::memory([&a, &b]).unique_tiles, tiles_before);
+        assert!(b.shares_tile_with(&a, (50, 7)));
+        // Writing to the copy clones only the tile it touches.
+        b.add((50, 7), 2.0, 5.0);
+        assert_eq!(a.get((50, 7)), 0.5, "the original is untouched");
+        assert_eq!(b.get((50, 7)), 2.5);
+        assert!(!b.shares_tile_with(&a, (50, 7)));
+        assert!(b.shares_tile_with(&a, (-50, 7)));
+        let mem = TiledGrid::memory([&a, &b]);
+        assert_eq!(mem.unique_tiles, tiles_before + 1);
+        assert_eq!(mem.shared_tiles, tiles_before - 1);
+    }
+
+    #[test]
+    fn dense_export_crops_to_observed_cells() {
+        let mut g = TiledGrid::new(0.05);
+        g.add((-3, 2), 1.0, 5.0);
+        g.add((4, 5), -1.0, 5.0);
+        let (data, w, h, origin) = g.to_dense();
+        assert_eq!((w, h, origin), (8, 4, (-3, 2)));
+        assert_eq!(data[0], 1.0);
+        assert_eq!(data[3 * w + 7], -1.0);
+    }
+
+    proptest! {
+        #[test]
+        fn writes_to_a_copy_never_reach_the_original(
+            writes in proptest::collection::vec((-300i32..300, -300i32..300, -2.0f32..2.0), 1..60),
+            later in proptest::collection::vec((-300i32..300, -300i32..300, -2.0f32..2.0), 1..60),
+        ) {
+            let mut a = TiledGrid::new(0.05);
+            for &(x, y, d) in &writes { a.add((x, y), d, 5.0); }
+            let snapshot: Vec<f32> = later.iter().map(|&(x, y, _)| a.get((x, y))).collect();
+            let mut b = a.clone();
+            for &(x, y, d) in &later { b.add((x, y), d, 5.0); }
+            for (i, &(x, y, _)) in later.iter().enumerate() {
+                prop_assert_eq!(a.get((x, y)), snapshot[i]);
+            }
+        }
+    }
+}

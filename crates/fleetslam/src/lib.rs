@@ -1,0 +1,13 @@
+//! fleetslam: multi-robot Rao-Blackwellized particle-filter SLAM (A. Howard, 2006).
+//!
+//! The engine has no Python in it; `fleetslam-py` binds it.
+
+pub mod config;
+pub mod filter;
+pub mod geometry;
+pub mod grid;
+pub mod io;
+pub mod models;
+pub mod slam;
+
+pub use geometry::Pose2;

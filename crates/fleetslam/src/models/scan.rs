@@ -1,0 +1,57 @@
+//! A laser scan prepared once for all particles: beam end points in the robot frame.
+
+use crate::config::SensorConfig;
+use crate::geometry::Pose2;
+
+/// End points in the robot frame, split by what the models do with them.
+#[derive(Clone, Debug, Default)]
+pub struct PreparedScan {
+    /// The laser's position in the robot frame (where every beam starts).
+    pub origin_in_robot: (f64, f64),
+    /// End points of beams with a usable return: occupied in M, scored in S.
+    pub hits_in_robot: Vec<(f64, f64)>,
+    /// Ends of no-return and beyond-usable-range beams, cut at the usable range, when
+    /// `clear_on_no_return` is set: M clears the space up to them (end included); S
+    /// ignores them. (Logs code "no return" differently, e.g. 81.9 or 50.0 m, so a
+    /// reading beyond the usable range is taken as one.)
+    pub clear_ends_in_robot: Vec<(f64, f64)>,
+    /// The subset of `hits_in_robot` scored by S (every `beam_step`-th beam).
+    pub scored_in_robot: Vec<(f64, f64)>,
+}
+
+impl PreparedScan {
+    /// `ranges_m[i]` is at angle `angle_min_rad + i * angle_increment_rad` in the laser
+    /// frame; readings at or beyond `max_range_m`, or not positive, are no-returns.
+    pub fn new(
+        ranges_m: &[f32],
+        angle_min_rad: f64,
+        angle_increment_rad: f64,
+        max_range_m: f64,
+        robot_from_laser: &Pose2,
+        config: &SensorConfig,
+    ) -> Self {
+        let mut scan = PreparedScan {
+            origin_in_robot: (robot_from_laser.x, robot_from_laser.y),
+            ..Default::default()
+        };
+        let usable = config.usable_range_m.min(max_range_m);
+        for (i, &r) in ranges_m.iter().enumerate() {
+            let r = r as f64;
+            let angle = angle_min_rad + i as f64 * angle_increment_rad;
+            let (s, c) = angle.sin_cos();
+            let no_return = !(r.is_finite() && r > 0.0) || r >= max_range_m;
+            if no_return || r > usable {
+                if config.clear_on_no_return {
+                    scan.clear_ends_in_robot.push(robot_from_laser.transform_point(usable * c, usable * s));
+                }
+                continue;
+            }
+            let p = robot_from_laser.transform_point(r * c, r * s);
+            scan.hits_in_robot.push(p);
+            if i % config.beam_step == 0 {
+                scan.scored_in_robot.push(p);
+            }
+        }
+        scan
+    }
+}

@@ -1,0 +1,216 @@
+//! Single-robot SLAM over a laser log (paper, sections III-A and IV-B).
+//!
+//! The mapper reads the log's scans in order and lets one through to the filter each
+//! time the robot has moved far enough (decimation). It is driven in chunks by
+//! `step`, so a caller can show progress or stop early; the partial map and
+//! trajectory are available at any moment.
+
+use crate::config::{Config, ConfigError};
+use crate::filter::{Motion, ParticleFilter, PathNode};
+use crate::geometry::Pose2;
+use crate::grid::{GridMemory, TiledGrid};
+use crate::io::carmen::{CarmenLog, LaserScan, ParseError};
+use crate::models::PreparedScan;
+use std::time::Instant;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SlamError {
+    #[error(transparent)]
+    Parse(#[from] ParseError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{source_name}: no scans from laser {laser_id} (the log has {total} scans in all; set [input] laser_id)")]
+    NoScans { source_name: String, laser_id: u8, total: usize },
+}
+
+/// One scan as the mapper keeps it.
+#[derive(Clone, Debug)]
+pub struct ScanRecord {
+    pub stamp_secs: f64,
+    /// world_from_robot in the odometry frame.
+    pub odom: Pose2,
+    pub scan: LaserScan,
+}
+
+/// Counts and timings of a run so far.
+#[derive(Clone, Debug, Default)]
+pub struct MapperStats {
+    pub scans_read: usize,
+    pub scans_used: usize,
+    pub resamples: u64,
+    pub update_secs: Vec<f64>,
+}
+
+pub struct SingleRobotMapper {
+    config: Config,
+    records: Vec<ScanRecord>,
+    filter: ParticleFilter,
+    next: usize,
+    /// Index of the last scan that entered the filter.
+    last_used: Option<usize>,
+    update_secs: Vec<f64>,
+}
+
+impl SingleRobotMapper {
+    pub fn new(log: &CarmenLog, config: Config) -> Result<Self, SlamError> {
+        config.validate("config")?;
+        let scans = log.scans_of(config.input.laser_id);
+        if scans.is_empty() {
+            return Err(SlamError::NoScans {
+                source_name: log.source.clone(),
+                laser_id: config.input.laser_id,
+                total: log.scans.len(),
+            });
+        }
+        let odometry = log.scan_odometry(&scans)?;
+        let records = scans
+            .into_iter()
+            .zip(odometry)
+            .map(|(scan, odom)| ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })
+            .collect();
+        Ok(Self::from_records(records, config))
+    }
+
+    pub fn from_records(records: Vec<ScanRecord>, config: Config) -> Self {
+        let mut filter = ParticleFilter::new(&config);
+        // The map's frame is the first scan's odometry pose, as odometry reports it.
+        let start = records.first().map(|r| r.odom).unwrap_or(Pose2::IDENTITY);
+        filter.add_instance(|_| start);
+        SingleRobotMapper { config, records, filter, next: 0, last_used: None, update_secs: Vec::new() }
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub fn len(&self) -> usize {
+        self.records.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.records.is_empty()
+    }
+
+    pub fn done(&self) -> bool {
+        self.next >= self.records.len()
+    }
+
+    pub fn records(&self) -> &[ScanRecord] {
+        &self.records
+    }
+
+    /// Reads up to `max_scans` more scans; returns how many were read.
+    pub fn step(&mut self, max_scans: usize) -> usize {
+        let end = (self.next + max_scans).min(self.records.len());
+        let start = self.next;
+        for i in start..end {
+            self.process(i);
+        }
+        self.next = end;
+        end - start
+    }
+
+    fn process(&mut self, i: usize) {
+        let record = &self.records[i];
+        let motion = match self.last_used {
+            None => Motion::Stay,
+            Some(j) => {
+                let increment = self.records[j].odom.between(&record.odom);
+                let d = &self.config.decimation;
+                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
+                    return;
+                }
+                Motion::Forward(increment)
+            }
+        };
+        let t0 = Instant::now();
+        let s = &record.scan;
+        let prepared = PreparedScan::new(
+            &s.ranges_m,
+            s.angle_min_rad,
+            s.angle_increment_rad,
+            s.max_range_m,
+            &s.robot_from_laser,
+            &self.config.sensor,
+        );
+        self.filter.update(0, motion, &prepared, i as u32);
+        self.last_used = Some(i);
+        self.update_secs.push(t0.elapsed().as_secs_f64());
+    }
+
+    pub fn stats(&self) -> MapperStats {
+        MapperStats {
+            scans_read: self.next,
+            scans_used: self.update_secs.len(),
+            resamples: self.filter.stats.resamples,
+            update_secs: self.update_secs.clone(),
+        }
+    }
+
+    pub fn filter(&self) -> &ParticleFilter {
+        &self.filter
+    }
+
+    /// The best particle's map.
+    pub fn best_map(&self) -> &TiledGrid {
+        &self.filter.best().map
+    }
+
+    pub fn grid_memory(&self) -> GridMemory {
+        self.filter.grid_memory()
+    }
+
+    /// The best particle's pose at every scan read so far. A scan the filter skipped
+    /// gets the pose chained by odometry from the last scan it processed.
+    pub fn trajectory(&self) -> Vec<Pose2> {
+        let path = PathNode::path(&self.filter.best().instances[0].path);
+        chain_by_odometry(&self.records[..self.next], &path)
+    }
+
+    /// Indices of the scans that entered the filter (on the best particle's path).
+    pub fn used_indices(&self) -> Vec<usize> {
+        PathNode::path(&self.filter.best().instances[0].path).into_iter().map(|(tag, _)| tag as usize).collect()
+    }
+}
+
+/// Poses for every record: at the path's own records their filtered pose, elsewhere
+/// the last filtered pose moved by the odometry since. Records before the path's
+/// first record are chained backwards from it.
+pub fn chain_by_odometry(records: &[ScanRecord], path: &[(u32, Pose2)]) -> Vec<Pose2> {
+    let mut out = Vec::with_capacity(records.len());
+    let Some(&(first_tag, first_pose)) = path.first() else {
+        return records.iter().map(|r| r.odom).collect();
+    };
+    let mut anchor = (first_tag as usize, first_pose);
+    let mut k = 0;
+    for (i, r) in records.iter().enumerate() {
+        while k < path.len() && (path[k].0 as usize) <= i {
+            anchor = (path[k].0 as usize, path[k].1);
+            k += 1;
+        }
+        let (j, pose_j) = anchor;
+        out.push(pose_j * records[j.min(records.len() - 1)].odom.between(&r.odom));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(t: f64, odom: Pose2) -> ScanRecord {
+        ScanRecord { stamp_secs: t, odom, scan: LaserScan::default() }
+    }
+
+    #[test]
+    fn skipped_scans_are_chained_by_odometry() {
+        let records: Vec<ScanRecord> =
+            (0..5).map(|i| record(i as f64, Pose2::new(i as f64, 0.0, 0.0))).collect();
+        // The filter moved scan 2 up by 1 m; scans 3 and 4 follow it.
+        let path = vec![(0, Pose2::new(0.0, 0.0, 0.0)), (2, Pose2::new(2.0, 1.0, 0.0))];
+        let poses = chain_by_odometry(&records, &path);
+        assert_eq!(poses.len(), 5);
+        assert!((poses[1].x - 1.0).abs() < 1e-12 && poses[1].y.abs() < 1e-12);
+        assert!((poses[4].x - 4.0).abs() < 1e-12 && (poses[4].y - 1.0).abs() < 1e-12);
+    }
+}

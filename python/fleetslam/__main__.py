@@ -1,0 +1,5 @@
+import sys
+
+from fleetslam.cli import main
+
+sys.exit(main())

@@ -1,0 +1,126 @@
+"""The `fleetslam` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+from fleetslam import __version__
+
+EXIT_BAD_INPUT = 2
+
+
+def _error(message: str) -> int:
+    print(f"fleetslam: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs the filter; they mean the same on each."""
+    p.add_argument("-o", "--output", metavar="OUTDIR", type=Path, required=True, help="folder for the outputs (created if missing)")
+    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+
+
+def _cmd_map(args: argparse.Namespace) -> int:
+    from fleetslam import _native
+    from fleetslam.config import load_config
+    from fleetslam.pipeline import run_map
+
+    if args.particles is not None and args.particles < 1:
+        return _error("--particles must be at least 1")
+    if args.seed is not None and args.seed < 0:
+        return _error("--seed must be >= 0")
+    try:
+        if args.log is None:
+            from fleetslam.datasets import write_room_log
+
+            args.output.mkdir(parents=True, exist_ok=True)
+            args.log = args.output / "example.clf"
+            write_room_log(args.log)
+            if not args.quiet:
+                print(f"no LOG given: mapping the built-in example log {args.log}", file=sys.stderr)
+        config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
+        result = run_map(args.log, args.output, config, progress=not args.quiet)
+    except (_native.LogFormatError, _native.ConfigError) as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename or args.log}: {e.strerror or e}" if e.filename else str(e))
+    if not args.quiet:
+        t = result.summary["timings"]
+        c = result.summary["counts"]
+        rtf = t["real_time_factor"]
+        print(
+            f"{'interrupted: ' if result.interrupted else ''}mapped {c['scans_read']} scans "
+            f"({c['scans_used']} used by the filter) in {t['mapping_secs']:.1f} s; "
+            f"{t['data_secs']:.0f} s of data" + (f", {rtf:.1f}x real time" if rtf else ""),
+            file=sys.stderr,
+        )
+        print(f"outputs in {result.outdir}/: map.pgm map.yaml map.png trajectory.tum run.json config.toml", file=sys.stderr)
+    return 130 if result.interrupted else 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from fleetslam.config import default_config_toml
+
+    sys.stdout.write(default_config_toml())
+    return 0
+
+
+def _cmd_eval_relations(args: argparse.Namespace) -> int:
+    from fleetslam.evaluation import evaluate_relations_files
+    from fleetslam.io import FormatError
+
+    try:
+        result = evaluate_relations_files(args.trajectory, args.relations, tolerance_secs=args.tolerance)
+    except FormatError as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e))
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(result.summary())
+    if result.matched == 0:
+        return _error("no relation matched a pose of the trajectory (check the timestamps)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fleetslam", description="Multi-robot 2D laser SLAM with particle filters.")
+    parser.add_argument("--version", action="version", version=f"fleetslam {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("map", help="map one robot's laser log (CARMEN .clf/.log, optionally .gz)")
+    p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
+    _add_filter_options(p)
+    p.set_defaults(func=_cmd_map)
+
+    p = sub.add_parser("config", help="print the default config (TOML)")
+    p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser("eval", help="evaluate results")
+    esub = p.add_subparsers(dest="what", metavar="WHAT")
+    esub.required = True
+    e = esub.add_parser("relations", help="the SLAM benchmark's relation error of a TUM trajectory")
+    e.add_argument("trajectory", type=Path, metavar="TRAJ", help="trajectory in TUM format")
+    e.add_argument("relations", type=Path, metavar="RELATIONS", help="relations file (t1 t2 x y z roll pitch yaw)")
+    e.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.add_argument("--tolerance", type=float, default=1e-3, metavar="SECS", help="largest stamp difference that matches (default 0.001)")
+    e.set_defaults(func=_cmd_eval_relations)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""Configs: the engine's defaults, a user's TOML over them, and command-line overrides.
+
+The defaults live in one place, the engine (`fleetslam config` prints them); this
+module only layers a file and flags on top and writes the result back as TOML.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+from fleetslam import _native
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+ConfigError = _native.ConfigError
+
+
+def default_config_toml() -> str:
+    return _native.default_config_toml()
+
+
+def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
+    """Writes a config of flat sections (numbers, booleans, strings) as TOML."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        raise TypeError(f"config values must be numbers, booleans or strings, not {type(v).__name__}")
+
+    lines = []
+    for section, fields in config.items():
+        lines.append(f"[{section}]")
+        lines.extend(f"{k} = {value(v)}" for k, v in fields.items())
+        lines.append("")
+    return "\n".join(lines)
+
+
+def load_config(
+    path: Optional[Path] = None,
+    overrides: Optional[Dict[str, Dict[str, Any]]] = None,
+) -> str:
+    """The complete config as TOML: defaults, then the file at `path`, then `overrides`
+    ({section: {field: value}}). Raises ConfigError naming the file, section and field."""
+    source = str(path) if path is not None else "defaults"
+    user: Dict[str, Dict[str, Any]] = {}
+    if path is not None:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read the config: {e.strerror or e}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path}: the config is not UTF-8 text") from None
+        # The engine parses first, so TOML errors come with its line and column.
+        _native.resolve_config(text, source)
+        user = tomllib.loads(text)
+    for section, fields in (overrides or {}).items():
+        for key, v in fields.items():
+            if v is not None:
+                user.setdefault(section, {})[key] = v
+    return _native.resolve_config(to_toml(user), source)
+
+
+def parse_toml(text: str) -> Dict[str, Any]:
+    return tomllib.loads(text)

@@ -1,0 +1,5 @@
+"""Datasets: the built-in example log, and (in later versions) bag readers."""
+
+from fleetslam.datasets.synthetic import write_room_log
+
+__all__ = ["write_room_log"]

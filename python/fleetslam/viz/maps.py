@@ -1,0 +1,207 @@
+"""Map figures with one look: occupancy grid at real scale, paths, scale bar.
+
+Figures are drawn on matplotlib's Agg canvas directly (no pyplot, no global
+backend switch), so this works headless and leaves an interactive session's
+backend alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+from ..io import PathLike
+
+UNKNOWN_RGB = (0.80, 0.81, 0.83)  # light, slightly cool grey
+PATH_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#17becf", "#e377c2", "#8c564b")
+FREE_PROB = 0.196  # at or below: white (map_server's free threshold)
+OCCUPIED_PROB = 0.65  # at or above: black (map_server's occupied threshold)
+MARGIN_M = 1.0
+MAX_FIGURE_INCHES = 9.0
+
+
+@dataclass
+class MapPath:
+    """A path to draw: ``xy`` ``(K, 2)`` in world metres."""
+
+    name: Optional[str]
+    xy: np.ndarray
+    color: Optional[str] = None
+    style: str = "-"
+
+
+def map_rgb(prob: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` float image: free (``p <= FREE_PROB``) white, occupied
+    (``p >= OCCUPIED_PROB``) black, a linear grey ramp between, unknown (NaN)
+    light grey."""
+    prob = np.asarray(prob, dtype=np.float32)
+    grey = np.clip((OCCUPIED_PROB - prob) / (OCCUPIED_PROB - FREE_PROB), 0.0, 1.0)
+    rgb = np.repeat(grey[:, :, None], 3, axis=2)
+    unknown = np.isnan(prob)
+    rgb[unknown] = UNKNOWN_RGB
+    return rgb
+
+
+def nice_length(target: float) -> float:
+    """The 1, 2 or 5 times a power of ten nearest below ``target`` (> 0)."""
+    if not target > 0:
+        return 1.0
+    power = 10.0 ** math.floor(math.log10(target))
+    for step in (5.0, 2.0, 1.0):
+        if step * power <= target:
+            return step * power
+    return power
+
+
+def _known_box(prob: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
+    """``(ix0, ix1, iy0, iy1)`` (exclusive ends) around the known cells."""
+    known = ~np.isnan(prob)
+    cols = np.flatnonzero(known.any(axis=0))
+    if len(cols) == 0:
+        return None
+    rows = np.flatnonzero(known.any(axis=1))
+    return int(cols[0]), int(cols[-1]) + 1, int(rows[0]), int(rows[-1]) + 1
+
+
+def plot_map(
+    png_path: PathLike,
+    prob: np.ndarray,
+    resolution_m: float,
+    origin_xy: Tuple[float, float],
+    paths: Sequence[MapPath] = (),
+    title: Optional[str] = None,
+    dpi: int = 150,
+) -> Path:
+    """Draw the grid ``prob[iy, ix]`` (project convention) and ``paths`` to a PNG.
+
+    The view is cropped to the known cells and the paths plus a margin of
+    ``MARGIN_M``; named paths get a legend; each path's start is marked with
+    a circle. Parent folders are created. Returns the path written.
+    """
+    prob = np.asarray(prob, dtype=np.float32)
+    if prob.ndim != 2:
+        raise ValueError(f"prob must be 2D prob[iy, ix], got shape {prob.shape}")
+    resolution_m = float(resolution_m)
+    if not (math.isfinite(resolution_m) and resolution_m > 0):
+        raise ValueError(f"resolution_m must be a positive number, got {resolution_m}")
+    origin_x, origin_y = (float(v) for v in origin_xy)
+    height, width = prob.shape
+    path_arrays = []
+    for item in paths:
+        xy = np.asarray(item.xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ValueError(f"path {item.name!r}: xy must have shape (K, 2), got {xy.shape}")
+        path_arrays.append(xy)
+
+    # View box in metres: known cells and paths, plus a margin.
+    x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
+    box = _known_box(prob) if prob.size else None
+    if box is not None:
+        ix0, ix1, iy0, iy1 = box
+        x_lo, x_hi = origin_x + ix0 * resolution_m, origin_x + ix1 * resolution_m
+        y_lo, y_hi = origin_y + iy0 * resolution_m, origin_y + iy1 * resolution_m
+    for xy in path_arrays:
+        finite = xy[np.isfinite(xy).all(axis=1)]
+        if len(finite):
+            x_lo, x_hi = min(x_lo, finite[:, 0].min()), max(x_hi, finite[:, 0].max())
+            y_lo, y_hi = min(y_lo, finite[:, 1].min()), max(y_hi, finite[:, 1].max())
+    if not math.isfinite(x_lo):  # nothing known: the whole grid
+        x_lo, x_hi = origin_x, origin_x + max(width, 1) * resolution_m
+        y_lo, y_hi = origin_y, origin_y + max(height, 1) * resolution_m
+    margin = max(MARGIN_M, 0.03 * max(x_hi - x_lo, y_hi - y_lo))
+    x_lo, x_hi, y_lo, y_hi = x_lo - margin, x_hi + margin, y_lo - margin, y_hi + margin
+
+    # Only the cells in view go to imshow.
+    ix0 = max(0, int(math.floor((x_lo - origin_x) / resolution_m)))
+    ix1 = min(width, int(math.ceil((x_hi - origin_x) / resolution_m)))
+    iy0 = max(0, int(math.floor((y_lo - origin_y) / resolution_m)))
+    iy1 = min(height, int(math.ceil((y_hi - origin_y) / resolution_m)))
+
+    span_x, span_y = x_hi - x_lo, y_hi - y_lo
+    scale = MAX_FIGURE_INCHES / max(span_x, span_y)
+    fig_w = max(3.5, span_x * scale + 1.2)
+    fig_h = max(3.0, span_y * scale + (1.3 if title else 1.0))
+    fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.set_facecolor(UNKNOWN_RGB)
+
+    if ix1 > ix0 and iy1 > iy0:
+        view = prob[iy0:iy1, ix0:ix1]
+        pixels_across = fig_w * dpi
+        ax.imshow(
+            map_rgb(view),
+            origin="lower",
+            extent=(
+                origin_x + ix0 * resolution_m,
+                origin_x + ix1 * resolution_m,
+                origin_y + iy0 * resolution_m,
+                origin_y + iy1 * resolution_m,
+            ),
+            # Nearest keeps walls crisp; when cells are smaller than pixels,
+            # antialiasing keeps thin walls from vanishing.
+            interpolation="nearest" if view.shape[1] <= pixels_across else "antialiased",
+            zorder=0,
+        )
+
+    handles = []
+    for k, (item, xy) in enumerate(zip(paths, path_arrays)):
+        if len(xy) == 0:
+            continue
+        color = item.color or PATH_COLORS[k % len(PATH_COLORS)]
+        (line,) = ax.plot(
+            xy[:, 0], xy[:, 1], item.style, color=color, linewidth=1.2, alpha=0.9,
+            label=item.name or None, zorder=2,
+        )
+        ax.plot(
+            xy[0, 0], xy[0, 1], "o", markersize=6, markerfacecolor=color,
+            markeredgecolor="white", markeredgewidth=1.0, zorder=3,
+        )
+        if item.name:
+            handles.append(line)
+
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(y_lo, y_hi)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.tick_params(labelsize=8)
+    if title:
+        ax.set_title(title)
+    if handles:
+        ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
+    _scale_bar(ax, x_lo, x_hi, y_lo, y_hi)
+
+    fig.tight_layout()
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png_path, dpi=dpi)
+    fig.clear()
+    return png_path
+
+
+def _scale_bar(ax, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> None:
+    """A round-length bar, about a fifth of the view's width, lower left."""
+    length = nice_length((x_hi - x_lo) / 5.0)
+    label = f"{length:g} m" if length >= 1 else f"{length * 100:g} cm"
+    bar = AnchoredSizeBar(
+        ax.transData, length, label, loc="lower left", pad=0.4, borderpad=0.6, sep=3,
+        color="black", frameon=True, size_vertical=0.008 * (y_hi - y_lo),
+        fontproperties=FontProperties(size=8),
+    )
+    bar.patch.set_facecolor("white")
+    bar.patch.set_edgecolor("none")
+    bar.patch.set_alpha(0.8)
+    bar.set_zorder(5)
+    ax.add_artist(bar)
+
+
+__all__ = ["MapPath", "plot_map", "map_rgb", "nice_length"]

@@ -1,0 +1,135 @@
+"""`fleetslam map` end to end on a small log the test writes itself."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleetslam.cli import main
+from fleetslam.config import parse_toml
+from fleetslam.io import read_map, read_tum
+
+from fleetslam.datasets import write_room_log as write_log
+
+
+@pytest.fixture(scope="module")
+def room_log(tmp_path_factory) -> tuple:
+    path = tmp_path_factory.mktemp("log") / "room.clf"
+    truth = write_log(path)
+    return path, np.array(truth)
+
+
+@pytest.fixture(scope="module")
+def mapped(room_log, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("out")
+    assert main(["map", str(room_log[0]), "-o", str(out), "--particles", "20", "--seed", "3", "-q"]) == 0
+    return out
+
+
+def final_error(poses: np.ndarray, truth: np.ndarray) -> float:
+    # Both start at the same pose (the map frame is the first odometry pose, which is
+    # the true first pose here), so compare directly.
+    return float(np.hypot(*(poses[-1, :2] - truth[-1, :2])))
+
+
+def test_map_writes_every_output(mapped: Path):
+    for name in ["map.pgm", "map.yaml", "map.png", "trajectory.tum", "run.json", "config.toml"]:
+        assert (mapped / name).stat().st_size > 0, name
+
+
+def test_trajectory_has_a_pose_for_every_scan(room_log, mapped: Path):
+    stamps, poses = read_tum(mapped / "trajectory.tum")
+    assert len(stamps) == len(room_log[1])
+    assert np.all(np.diff(stamps) > 0)
+
+
+def test_filter_beats_odometry(room_log, mapped: Path):
+    from fleetslam import _native
+
+    truth = room_log[1]
+    _, poses = read_tum(mapped / "trajectory.tum")
+    odom = _native.read_carmen(room_log[0]).scan_odometry(1)
+    slam_err, odom_err = final_error(poses, truth), final_error(odom, truth)
+    assert odom_err > 0.5, "the test log's odometry should drift"
+    assert slam_err < 0.3 * odom_err, (slam_err, odom_err)
+
+
+def test_map_matches_the_room(mapped: Path):
+    prob, resolution_m, origin = read_map(mapped / "map.yaml")
+    assert resolution_m == pytest.approx(0.05)
+    # A cell on the south wall (y = 0) at x = 3 m is occupied, the room's middle free.
+    def at(x, y):
+        return prob[int(math.floor((y - origin[1]) / resolution_m)), int(math.floor((x - origin[0]) / resolution_m))]
+
+    walls = [at(3.0, 0.01), at(3.0, -0.01), at(3.0, 0.03), at(3.0, -0.03)]
+    assert np.nanmax(walls) == 1.0
+    assert at(3.0, 4.0) == 0.0
+
+
+def test_run_json_and_config_describe_the_run(mapped: Path):
+    run = json.loads((mapped / "run.json").read_text())
+    assert run["config"]["filter"]["particles"] == 20 and run["config"]["filter"]["seed"] == 3
+    assert run["counts"]["scans_read"] == 240
+    assert 0 < run["counts"]["scans_used"] <= 240
+    assert run["timings"]["real_time_factor"] > 0
+    assert parse_toml((mapped / "config.toml").read_text()) == run["config"]
+
+
+def test_same_seed_same_output_other_seed_other_output(room_log, mapped: Path, tmp_path: Path):
+    assert main(["map", str(room_log[0]), "-o", str(tmp_path / "a"), "--particles", "20", "--seed", "3", "-q"]) == 0
+    assert (tmp_path / "a" / "trajectory.tum").read_bytes() == (mapped / "trajectory.tum").read_bytes()
+    assert (tmp_path / "a" / "map.pgm").read_bytes() == (mapped / "map.pgm").read_bytes()
+    assert main(["map", str(room_log[0]), "-o", str(tmp_path / "b"), "--particles", "20", "--seed", "4", "-q"]) == 0
+    assert (tmp_path / "b" / "trajectory.tum").read_bytes() != (mapped / "trajectory.tum").read_bytes()
+
+
+def test_serial_run_equals_parallel_run(room_log, mapped: Path, tmp_path: Path):
+    cfg = tmp_path / "serial.toml"
+    cfg.write_text("[filter]\nparallel = false\n")
+    out = tmp_path / "serial"
+    assert main(["map", str(room_log[0]), "-o", str(out), "--particles", "20", "--seed", "3", "--config", str(cfg), "-q"]) == 0
+    assert (out / "trajectory.tum").read_bytes() == (mapped / "trajectory.tum").read_bytes()
+
+
+def test_config_file_is_used_and_written(room_log, tmp_path: Path):
+    cfg = tmp_path / "my.toml"
+    cfg.write_text("[grid]\nresolution_m = 0.1\n[filter]\nparticles = 5\n")
+    out = tmp_path / "out"
+    # --particles wins over the file.
+    assert main(["map", str(room_log[0]), "-o", str(out), "--config", str(cfg), "--particles", "7", "-q"]) == 0
+    used = parse_toml((out / "config.toml").read_text())
+    assert used["grid"]["resolution_m"] == 0.1 and used["filter"]["particles"] == 7
+    _, res, _ = read_map(out / "map.yaml")
+    assert res == pytest.approx(0.1)
+
+
+def test_config_command_prints_the_defaults():
+    from fleetslam.config import default_config_toml
+
+    out = subprocess.run([sys.executable, "-m", "fleetslam", "config"], capture_output=True, text=True, check=True).stdout
+    assert out == default_config_toml()
+    cfg = parse_toml(out)
+    assert {"filter", "motion", "sensor", "grid", "decimation", "input"} <= set(cfg)
+    assert cfg["filter"]["particles"] == 30
+
+
+def test_eval_relations_command(mapped: Path, tmp_path: Path, capsys):
+    stamps, poses = read_tum(mapped / "trajectory.tum")
+    rel = tmp_path / "rel.txt"
+    # Relations taken from the trajectory itself: zero error.
+    lines = []
+    for i in range(0, len(stamps) - 5, 5):
+        a, b = poses[i], poses[i + 5]
+        c, s = math.cos(a[2]), math.sin(a[2])
+        dx, dy = b[0] - a[0], b[1] - a[1]
+        lines.append(f"{stamps[i]:.6f} {stamps[i + 5]:.6f} {c * dx + s * dy:.9f} {-s * dx + c * dy:.9f} 0 0 0 {b[2] - a[2]:.9f}")
+    rel.write_text("\n".join(lines) + "\n")
+    assert main(["eval", "relations", str(mapped / "trajectory.tum"), str(rel), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["matched"] == len(lines) and result["translation_mean_m"] < 1e-5

@@ -1,0 +1,64 @@
+"""The benchmark logs in ../shared/datasets, mapped with the default config.
+
+Skips with a message where the folder is absent (a user's fresh machine). Each log is
+mapped once per session; the checks are that every relation matches a pose and that
+the filter is far better than raw odometry (README of the datasets: Intel 7.37 m,
+ACES 0.55 m, Freiburg 079 6.50 m, MIT CSAIL 1.68 m).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleetslam import _native
+from fleetslam.cli import main
+from fleetslam.evaluation import evaluate_relations, evaluate_relations_files, load_relations
+
+from conftest import DATASETS
+
+LOGS = ["intel", "aces", "fr079", "mit-csail"]
+
+pytestmark = pytest.mark.skipif(
+    not DATASETS.is_dir(), reason=f"the shared datasets folder {DATASETS} is absent: real-log checks skipped"
+)
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    cache = {}
+
+    def get(name: str) -> Path:
+        if name not in cache:
+            out = tmp_path_factory.mktemp(name)
+            assert main(["map", str(DATASETS / f"{name}.clf.gz"), "-o", str(out), "-q"]) == 0
+            cache[name] = out
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_filter_is_far_better_than_odometry(name, outputs):
+    out = outputs(name)
+    relations = DATASETS / f"{name}.relations"
+    slam = evaluate_relations_files(out / "trajectory.tum", relations)
+    log = _native.read_carmen(DATASETS / f"{name}.clf.gz")
+    odom = evaluate_relations(log.scan_stamps(1), log.scan_odometry(1), load_relations(relations))
+    print(f"{name}: SLAM {slam.summary()}; odometry {odom.summary()}")
+    assert slam.matched == slam.total, f"{slam.total - slam.matched} relations without a pose"
+    assert slam.translation_mean_m < 0.5 * odom.translation_mean_m
+    assert slam.rotation_mean_deg < odom.rotation_mean_deg
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_outputs_cover_every_scan(name, outputs):
+    out = outputs(name)
+    run = json.loads((out / "run.json").read_text())
+    assert run["counts"]["scans_read"] == run["counts"]["scans_in_log"]
+    assert run["timings"]["real_time_factor"] > 1.0
+    lines = [l for l in (out / "trajectory.tum").read_text().splitlines() if not l.startswith("#")]
+    assert len(lines) == run["counts"]["scans_in_log"]

@@ -1,0 +1,82 @@
+"""Map figures."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from fleetslam.viz import MapPath, plot_map
+from fleetslam.viz.maps import map_rgb, nice_length
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_size(path):
+    blob = path.read_bytes()
+    assert blob[:8] == PNG_SIGNATURE
+    assert blob[12:16] == b"IHDR"
+    return struct.unpack(">II", blob[16:24])
+
+
+def _room(n=200, resolution_m=0.05):
+    prob = np.full((n, n), np.nan)
+    prob[40:160, 30:170] = 0.05
+    prob[40:43, 30:170] = prob[157:160, 30:170] = 0.95
+    prob[40:160, 30:33] = prob[40:160, 167:170] = 0.95
+    return prob
+
+
+def test_writes_png_of_map_with_path(tmp_path):
+    prob = _room()
+    t = np.linspace(0, 2 * np.pi, 2000)
+    xy = np.column_stack([5 + 2.5 * np.cos(t), 5 + 2 * np.sin(t)])
+    png = plot_map(tmp_path / "figs" / "room.png", prob, 0.05, (0.0, 0.0),
+                   paths=[MapPath("robot 0", xy), MapPath(None, xy * 0.5 + 2, color="k", style="--")],
+                   title="room", dpi=100)
+    width, height = _png_size(png)
+    assert 300 <= width <= 2000 and 300 <= height <= 2000
+
+    import matplotlib.image as mpimg
+
+    image = mpimg.imread(png)[:, :, :3]
+    flat = image.reshape(-1, 3)
+    assert (flat.min(axis=1) > 0.98).any()  # free white
+    assert (flat.max(axis=1) < 0.05).any()  # walls black
+    blue = (flat[:, 2] > 0.6) & (flat[:, 0] < 0.3)
+    assert blue.sum() > 100  # the path
+
+
+def test_all_unknown_map_and_no_paths(tmp_path):
+    png = plot_map(tmp_path / "empty.png", np.full((10, 20), np.nan), 0.1, (-1.0, -1.0))
+    width, height = _png_size(png)
+    assert width > 100 and height > 100
+
+
+def test_big_map_is_fast(tmp_path):
+    import time
+
+    rng = np.random.default_rng(0)
+    prob = np.full((1000, 1000), np.nan)
+    prob[100:900, 100:900] = rng.uniform(0.0, 1.0, (800, 800))
+    xy = np.cumsum(rng.normal(0, 0.05, (15000, 2)), axis=0) + 25.0
+    start = time.perf_counter()
+    plot_map(tmp_path / "big.png", prob, 0.05, (0.0, 0.0), paths=[MapPath("walk", xy)])
+    assert time.perf_counter() - start < 10.0
+
+
+def test_colours():
+    rgb = map_rgb(np.array([[0.0, 1.0, np.nan, 0.4]]))
+    assert rgb[0, 0].tolist() == [1, 1, 1]
+    assert rgb[0, 1].tolist() == [0, 0, 0]
+    assert 0.7 < rgb[0, 2].mean() < 0.9
+    assert 0.2 < rgb[0, 3].mean() < 0.8
+
+
+@pytest.mark.parametrize("target, length", [(8.0, 5.0), (2.9, 2.0), (1.0, 1.0), (0.37, 0.2), (140, 100)])
+def test_nice_length(target, length):
+    assert nice_length(target) == pytest.approx(length)
+
+
+def test_bad_path_shape(tmp_path):
+    with pytest.raises(ValueError):
+        plot_map(tmp_path / "x.png", _room(), 0.05, (0, 0), paths=[MapPath("p", np.zeros((5, 3)))])
