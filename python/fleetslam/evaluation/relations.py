@@ -17,7 +17,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from ..io import FormatError, PathLike
+from ..io import FormatError, PathLike, number_rows
 from ..io.tum import read_tum
 
 RELATION_FIELDS = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
@@ -83,30 +83,7 @@ def load_relations(path: PathLike) -> np.ndarray:
     are skipped; z, roll and pitch are dropped. Raises :class:`FormatError`
     naming the file, line and field of a bad line.
     """
-    rows: List[Tuple[float, float, float, float, float]] = []
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        for line_no, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            parts = text.split()
-            if len(parts) != len(RELATION_FIELDS):
-                raise FormatError(
-                    path,
-                    f"expected {len(RELATION_FIELDS)} fields ({' '.join(RELATION_FIELDS)}), "
-                    f"got {len(parts)}",
-                    line=line_no,
-                )
-            values = []
-            for name, part in zip(RELATION_FIELDS, parts):
-                try:
-                    value = float(part)
-                except ValueError:
-                    raise FormatError(path, f"not a number: {part!r}", line_no, name) from None
-                if not math.isfinite(value):
-                    raise FormatError(path, f"not a finite number: {part!r}", line_no, name)
-                values.append(value)
-            rows.append((values[0], values[1], values[2], values[3], values[7]))
+    rows = [(v[0], v[1], v[2], v[3], v[7]) for _, v in number_rows(path, RELATION_FIELDS)]
     return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
 
 

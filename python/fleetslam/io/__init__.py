@@ -8,7 +8,8 @@ only need to catch ``FormatError`` and ``OSError``.
 from __future__ import annotations
 
 import os
-from typing import Optional, Union
+import math
+from typing import Iterator, List, Optional, Sequence, Tuple, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -40,8 +41,35 @@ class FormatError(ValueError):
         return (type(self), (self.path, self.reason, self.line, self.field))
 
 
-# Imported after FormatError: the submodules import it from here.
+def number_rows(path: PathLike, fields: Sequence[str]) -> Iterator[Tuple[int, List[float]]]:
+    """Yields ``(line_no, values)`` for each line of a whitespace-separated table of
+    finite numbers with the given fields; ``#`` comments and blank lines are
+    skipped. Raises :class:`FormatError` naming the file, line and field."""
+    with open(path, "r", encoding="utf-8", errors="replace") as f:
+        for line_no, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            parts = text.split()
+            if len(parts) != len(fields):
+                raise FormatError(
+                    path, f"expected {len(fields)} fields ({' '.join(fields)}), got {len(parts)}", line=line_no
+                )
+            values = []
+            for name, part in zip(fields, parts):
+                try:
+                    value = float(part)
+                except ValueError:
+                    raise FormatError(path, f"not a number: {part!r}", line_no, name) from None
+                if not math.isfinite(value):
+                    raise FormatError(path, f"not a finite number: {part!r}", line_no, name)
+                values.append(value)
+            yield line_no, values
+
+
+# Imported after FormatError and number_rows: the submodules import them from here.
 from .mapfiles import read_map, write_map  # noqa: E402
 from .tum import read_tum, write_tum  # noqa: E402
 
 __all__ = ["FormatError", "read_tum", "write_tum", "read_map", "write_map"]
+

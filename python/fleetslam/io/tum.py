@@ -12,7 +12,7 @@ from typing import Tuple
 
 import numpy as np
 
-from . import FormatError, PathLike
+from . import FormatError, PathLike, number_rows
 
 TUM_HEADER = "timestamp x y z qx qy qz qw"
 TUM_FIELDS = ("timestamp", "x", "y", "z", "qx", "qy", "qz", "qw")
@@ -59,36 +59,16 @@ def read_tum(path: PathLike) -> Tuple[np.ndarray, np.ndarray]:
     """
     stamps = []
     rows = []
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        for line_no, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            parts = text.split()
-            if len(parts) != len(TUM_FIELDS):
-                raise FormatError(
-                    path,
-                    f"expected {len(TUM_FIELDS)} fields ({TUM_HEADER}), got {len(parts)}",
-                    line=line_no,
-                )
-            values = []
-            for name, part in zip(TUM_FIELDS, parts):
-                try:
-                    value = float(part)
-                except ValueError:
-                    raise FormatError(path, f"not a number: {part!r}", line_no, name) from None
-                if not math.isfinite(value):
-                    raise FormatError(path, f"not a finite number: {part!r}", line_no, name)
-                values.append(value)
-            t, x, y, _z, qx, qy, qz, qw = values
-            norm2 = qx * qx + qy * qy + qz * qz + qw * qw
-            if norm2 < 1e-12:
-                raise FormatError(path, "quaternion has zero length", line_no, "qx qy qz qw")
-            # yaw (z of a z-y-x Euler decomposition); both arguments scale with
-            # |q|^2, so non-unit quaternions give the right angle too.
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
-            stamps.append(t)
-            rows.append((x, y, yaw))
+    for line_no, values in number_rows(path, TUM_FIELDS):
+        t, x, y, _z, qx, qy, qz, qw = values
+        norm2 = qx * qx + qy * qy + qz * qz + qw * qw
+        if norm2 < 1e-12:
+            raise FormatError(path, "quaternion has zero length", line_no, "qx qy qz qw")
+        # yaw (z of a z-y-x Euler decomposition); both arguments scale with
+        # |q|^2, so non-unit quaternions give the right angle too.
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+        stamps.append(t)
+        rows.append((x, y, yaw))
     stamps_secs = np.asarray(stamps, dtype=np.float64)
     poses = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     return stamps_secs, poses
