@@ -133,3 +133,35 @@ def test_eval_relations_command(mapped: Path, tmp_path: Path, capsys):
     assert main(["eval", "relations", str(mapped / "trajectory.tum"), str(rel), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["matched"] == len(lines) and result["translation_mean_m"] < 1e-5
+
+
+def test_lodo_writes_the_lodometric_trajectory_and_its_map(room_log, tmp_path: Path):
+    from fleetslam import _native
+
+    out = tmp_path / "lodo"
+    assert main(["lodo", str(room_log[0]), "-o", str(out), "-q"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["command"] == "lodo" and run["config"]["filter"]["particles"] == 1
+    assert run["lodometry"]["scans"] == 240 and run["lodometry"]["matched"] > 200
+    _, poses = read_tum(out / "trajectory.tum")
+    truth = room_log[1]
+    odom = _native.read_carmen(room_log[0]).scan_odometry(1)
+    # Lodometry alone drifts far less than the odometry it starts from.
+    assert final_error(poses, truth) < 0.3 * final_error(odom, truth)
+    assert (out / "map.pgm").stat().st_size > 0 and (out / "map.png").stat().st_size > 0
+
+
+def test_raw_odometry_stays_available(room_log, tmp_path: Path):
+    cfg = tmp_path / "raw.toml"
+    cfg.write_text('[input]\nmotion = "odometry"\n')
+    out = tmp_path / "raw"
+    assert main(["map", str(room_log[0]), "-o", str(out), "--config", str(cfg), "--particles", "10", "-q"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["input"]["motion"] == "odometry" and run["lodometry"] is None
+
+
+def test_drift_figure_flag(room_log, tmp_path: Path):
+    out = tmp_path / "drift"
+    assert main(["map", str(room_log[0]), "-o", str(out), "--particles", "10", "--drift-figure", "-q"]) == 0
+    assert (out / "drift.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "drift.png" in json.loads((out / "run.json").read_text())["outputs"]

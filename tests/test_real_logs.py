@@ -27,14 +27,56 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module")
-def outputs(tmp_path_factory):
+RAW_ODOMETRY_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "raw-odometry.toml"
+
+
+def mapped_once(tmp_path_factory, *extra: str):
     cache = {}
 
     def get(name: str) -> Path:
         if name not in cache:
             out = tmp_path_factory.mktemp(name)
-            assert main(["map", str(DATASETS / f"{name}.clf.gz"), "-o", str(out), "-q"]) == 0
+            assert main(["map", str(DATASETS / f"{name}.clf.gz"), "-o", str(out), "-q", *extra]) == 0
+            cache[name] = out
+        return cache[name]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    """The default config: laser-stabilized odometry into the paper's filter."""
+    return mapped_once(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def raw_outputs(tmp_path_factory):
+    """Raw odometry, with the refined proposal."""
+    return mapped_once(tmp_path_factory, "--config", str(RAW_ODOMETRY_CONFIG))
+
+
+@pytest.mark.parametrize("name", LOGS)
+@pytest.mark.parametrize("which", ["default", "raw-odometry"])
+def test_filter_is_far_better_than_odometry(name, which, outputs, raw_outputs):
+    out = (outputs if which == "default" else raw_outputs)(name)
+    relations = DATASETS / f"{name}.relations"
+    slam = evaluate_relations_files(out / "trajectory.tum", relations)
+    log = _native.read_carmen(DATASETS / f"{name}.clf.gz")
+    odom = evaluate_relations(log.scan_stamps(1), log.scan_odometry(1), load_relations(relations))
+    print(f"{name} ({which}): SLAM {slam.summary()}; odometry {odom.summary()}")
+    assert slam.matched == slam.total, f"{slam.total - slam.matched} relations without a pose"
+    assert slam.translation_mean_m < 0.5 * odom.translation_mean_m
+    assert slam.rotation_mean_deg < odom.rotation_mean_deg
+
+
+@pytest.fixture(scope="module")
+def lodo_outputs(tmp_path_factory):
+    cache = {}
+
+    def get(name: str) -> Path:
+        if name not in cache:
+            out = tmp_path_factory.mktemp(f"lodo-{name}")
+            assert main(["lodo", str(DATASETS / f"{name}.clf.gz"), "-o", str(out), "-q"]) == 0
             cache[name] = out
         return cache[name]
 
@@ -42,16 +84,16 @@ def outputs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", LOGS)
-def test_filter_is_far_better_than_odometry(name, outputs):
-    out = outputs(name)
+def test_lodometry_is_below_raw_odometry(name, lodo_outputs):
+    out = lodo_outputs(name)
     relations = DATASETS / f"{name}.relations"
-    slam = evaluate_relations_files(out / "trajectory.tum", relations)
+    lodo = evaluate_relations_files(out / "trajectory.tum", relations)
     log = _native.read_carmen(DATASETS / f"{name}.clf.gz")
     odom = evaluate_relations(log.scan_stamps(1), log.scan_odometry(1), load_relations(relations))
-    print(f"{name}: SLAM {slam.summary()}; odometry {odom.summary()}")
-    assert slam.matched == slam.total, f"{slam.total - slam.matched} relations without a pose"
-    assert slam.translation_mean_m < 0.5 * odom.translation_mean_m
-    assert slam.rotation_mean_deg < odom.rotation_mean_deg
+    print(f"{name}: lodometry {lodo.summary()}; odometry {odom.summary()}")
+    assert lodo.matched == lodo.total
+    assert lodo.translation_mean_m < 0.5 * odom.translation_mean_m
+    assert lodo.rotation_mean_deg < odom.rotation_mean_deg
 
 
 @pytest.mark.parametrize("name", LOGS)

@@ -18,23 +18,37 @@ def _error(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
-def _add_filter_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that runs the filter; they mean the same on each."""
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that writes a run's outputs; they mean the same on each."""
     p.add_argument("-o", "--output", metavar="OUTDIR", type=Path, required=True, help="folder for the outputs (created if missing)")
-    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
-    p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
 
 
+def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs the particle filter."""
+    _add_run_options(p)
+    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
+
+
 def _cmd_map(args: argparse.Namespace) -> int:
+    return _map_like(args, "map")
+
+
+def _cmd_lodo(args: argparse.Namespace) -> int:
+    return _map_like(args, "lodo")
+
+
+def _map_like(args: argparse.Namespace, command: str) -> int:
     from fleetslam import _native
     from fleetslam.config import load_config
-    from fleetslam.pipeline import run_map
+    from fleetslam.pipeline import LODOMETRY_ONLY, run_map
 
-    if args.particles is not None and args.particles < 1:
+    particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
+    if particles is not None and particles < 1:
         return _error("--particles must be at least 1")
-    if args.seed is not None and args.seed < 0:
+    if seed is not None and seed < 0:
         return _error("--seed must be >= 0")
     try:
         if args.log is None:
@@ -45,8 +59,13 @@ def _cmd_map(args: argparse.Namespace) -> int:
             write_room_log(args.log)
             if not args.quiet:
                 print(f"no LOG given: mapping the built-in example log {args.log}", file=sys.stderr)
-        config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
-        result = run_map(args.log, args.output, config, progress=not args.quiet)
+        overrides = {"filter": {"particles": particles, "seed": seed}}
+        if command == "lodo":
+            overrides = LODOMETRY_ONLY
+        config = load_config(args.config, overrides)
+        result = run_map(
+            args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False)
+        )
     except (_native.LogFormatError, _native.ConfigError) as e:
         return _error(str(e))
     except OSError as e:
@@ -61,7 +80,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
             f"{t['data_secs']:.0f} s of data" + (f", {rtf:.1f}x real time" if rtf else ""),
             file=sys.stderr,
         )
-        print(f"outputs in {result.outdir}/: map.pgm map.yaml map.png trajectory.tum run.json config.toml", file=sys.stderr)
+        print(f"outputs in {result.outdir}/: {' '.join(result.summary['outputs'])}", file=sys.stderr)
     return 130 if result.interrupted else 0
 
 
@@ -100,7 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("map", help="map one robot's laser log (CARMEN .clf/.log, optionally .gz)")
     p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
     _add_filter_options(p)
+    p.add_argument("--drift-figure", action="store_true", help="also write drift.png: odometry's and lodometry's short-interval error against the result (the paper's Fig. 9)")
     p.set_defaults(func=_cmd_map)
+
+    p = sub.add_parser("lodo", help="laser-stabilized odometry alone: its trajectory and the map made from it")
+    p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_lodo)
 
     p = sub.add_parser("config", help="print the default config (TOML)")
     p.set_defaults(func=_cmd_config)

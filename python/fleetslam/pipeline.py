@@ -17,7 +17,7 @@ import numpy as np
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
 from fleetslam.io import write_map, write_tum
-from fleetslam.viz import MapPath, plot_map
+from fleetslam.viz import MapPath, plot_drift, plot_map
 
 #: Scans handed to the engine per call: small enough for a smooth progress bar and a
 #: prompt Ctrl-C, large enough that the call overhead does not show.
@@ -60,8 +60,33 @@ def peak_rss_bytes() -> int:
     return rss if platform.system() == "Darwin" else rss * 1024
 
 
-def run_map(log_path: Path, outdir: Path, config_toml: str, progress: bool = True) -> MapResult:
-    """Maps one log and writes the map, the trajectory, a picture and run.json."""
+#: Overrides that turn the mapper into "lodometry alone": one particle that follows
+#: the front end's poses exactly and adds every decimated scan to its map.
+LODOMETRY_ONLY = {
+    "input": {"motion": "lodometry"},
+    "filter": {"particles": 1},
+    "refine": {"enabled": False},
+    "motion": {
+        "translation_noise_per_m": 0.0,
+        "translation_noise_per_rad": 0.0,
+        "rotation_noise_per_rad": 0.0,
+        "rotation_noise_per_m": 0.0,
+        "min_translation_noise_m": 0.0,
+        "min_rotation_noise_rad": 0.0,
+    },
+}
+
+
+def run_map(
+    log_path: Path,
+    outdir: Path,
+    config_toml: str,
+    progress: bool = True,
+    command: str = "map",
+    drift_figure: bool = False,
+) -> MapResult:
+    """Maps one log and writes the map, the trajectory, a picture and run.json; with
+    `drift_figure`, also drift.png (odometry and lodometry against the result)."""
     t_start = time.perf_counter()
     cpu_start = time.process_time()
 
@@ -99,17 +124,27 @@ def run_map(log_path: Path, outdir: Path, config_toml: str, progress: bool = Tru
         resolution_m,
         origin_xy,
         paths=[MapPath("path", poses[:, :2])] if len(poses) else [],
-        title=f"{Path(log_path).name}: {config['filter']['particles']} particles",
+        title=f"{Path(log_path).name}: "
+        + ("lodometry alone" if command == "lodo" else f"{config['filter']['particles']} particles"),
     )
+    outputs = ["config.toml", "trajectory.tum", "map.pgm", "map.yaml", "map.png", "run.json"]
+    if drift_figure and len(poses) > 1:
+        laser_id = config["input"]["laser_id"]
+        estimates = {"odometry": log.scan_odometry(laser_id)[: len(poses)]}
+        if config["input"]["motion"] == "lodometry":
+            estimates["lodometry"] = mapper.motion_poses()
+        plot_drift(outdir / "drift.png", stamps, poses, estimates, title=f"{Path(log_path).name}: drift against the SLAM result")
+        outputs.append("drift.png")
     t_written = time.perf_counter()
 
     stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
     data_secs = float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     mapping_secs = t_mapped - t_read
+    front_end = stats.get("lodometry")
     summary = {
         "fleetslam_version": __version__,
-        "command": "map",
+        "command": command,
         "input": os.fspath(log_path),
         "interrupted": interrupted,
         "config": config,
@@ -134,8 +169,9 @@ def run_map(log_path: Path, outdir: Path, config_toml: str, progress: bool = Tru
             "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if len(update_secs) else None,
         },
         "grid": stats["grid"],
+        "lodometry": front_end,
         "peak_rss_bytes": peak_rss_bytes(),
-        "outputs": ["config.toml", "trajectory.tum", "map.pgm", "map.yaml", "map.png", "run.json"],
+        "outputs": outputs,
     }
     (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)

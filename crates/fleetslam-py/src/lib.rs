@@ -151,6 +151,12 @@ impl PyMapper {
         (PyArray1::from_vec_bound(py, stamps), poses_array(py, &poses))
     }
 
+    /// The motion source's poses (lodometry, or raw odometry) of every scan read so
+    /// far, (N, 3).
+    fn motion_poses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        poses_array(py, self.inner.motion_poses())
+    }
+
     /// Indices of the scans on the best particle's path.
     fn used_indices<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
         let v: Vec<u64> = self.inner.used_indices().into_iter().map(|i| i as u64).collect();
@@ -185,6 +191,25 @@ impl PyMapper {
         g.set_item("tile_bytes", m.tile_bytes)?;
         g.set_item("slot_bytes", m.slot_bytes)?;
         d.set_item("grid", g)?;
+        if let Some(l) = self.inner.lodometry_stats() {
+            let f = PyDict::new_bound(py);
+            f.set_item("scans", l.scans)?;
+            f.set_item("matched", l.matched)?;
+            f.set_item("fallback_gap", l.fallback_gap)?;
+            f.set_item("fallback_few_points", l.fallback_few_points)?;
+            f.set_item("fallback_poor_match", l.fallback_poor_match)?;
+            f.set_item("no_odometry_predictions", l.no_odometry_predictions)?;
+            f.set_item("retried_matches", l.retried_matches)?;
+            f.set_item("map_resets", l.map_resets)?;
+            f.set_item("keyscans_added", l.keyscans_added)?;
+            f.set_item("map_rebuilds", l.map_rebuilds)?;
+            f.set_item("match_secs", l.match_secs)?;
+            f.set_item("map_secs", l.map_secs)?;
+            f.set_item("total_secs", l.total_secs)?;
+            f.set_item("ms_per_scan_mean", l.mean_push_secs() * 1e3)?;
+            f.set_item("ms_per_scan_max", l.max_push_secs * 1e3)?;
+            d.set_item("lodometry", f)?;
+        }
         Ok(d)
     }
 }

@@ -3,12 +3,14 @@
 //! `fleetslam config` prints `Config::default()` as TOML; a user's TOML overrides any
 //! subset of it, and every run writes the config it used beside its outputs.
 
+use crate::frontend::LodometryConfig;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub input: InputConfig,
+    pub lodometry: LodometryConfig,
     pub decimation: DecimationConfig,
     pub motion: MotionConfig,
     pub sensor: SensorConfig,
@@ -21,6 +23,7 @@ impl Default for Config {
     fn default() -> Self {
         Config {
             input: InputConfig::default(),
+            lodometry: LodometryConfig::default(),
             decimation: DecimationConfig::default(),
             motion: MotionConfig::default(),
             sensor: SensorConfig::default(),
@@ -37,6 +40,8 @@ pub enum ConfigError {
     Parse { source_name: String, message: String },
     #[error("{source_name}: [{section}] {field}: {message}")]
     Invalid { source_name: String, section: &'static str, field: &'static str, message: String },
+    #[error("{source_name}: [{section}] {message}")]
+    Section { source_name: String, section: &'static str, message: String },
 }
 
 impl Config {
@@ -126,6 +131,9 @@ impl Config {
         if self.refine.halvings > 10 {
             return bad("refine", "halvings", "must be at most 10");
         }
+        if let Err(message) = self.lodometry.validate() {
+            return Err(ConfigError::Section { source_name: source_name.to_string(), section: "lodometry", message });
+        }
         if !non_negative(self.decimation.min_distance_m) {
             return bad("decimation", "min_distance_m", "must be >= 0");
         }
@@ -143,17 +151,28 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
-/// Which scans enter the log reader's output.
+/// What feeds the action model: laser-stabilized odometry (the paper's choice,
+/// section IV-A) or the log's raw odometry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MotionSource {
+    Lodometry,
+    Odometry,
+}
+
+/// Which scans are read, and which pose stream moves the robot between them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InputConfig {
     /// 1 = front laser (FLASER, ROBOTLASER1, RAWLASER1), 2 = rear laser.
     pub laser_id: u8,
+    /// "lodometry" (default) or "odometry".
+    pub motion: MotionSource,
 }
 
 impl Default for InputConfig {
     fn default() -> Self {
-        InputConfig { laser_id: 1 }
+        InputConfig { laser_id: 1, motion: MotionSource::Lodometry }
     }
 }
 
@@ -191,12 +210,14 @@ pub struct MotionConfig {
 }
 
 impl Default for MotionConfig {
+    // Sized for laser-stabilized odometry, the default motion source; raw odometry
+    // wants about three to five times more (see README, "Raw odometry").
     fn default() -> Self {
         MotionConfig {
-            translation_noise_per_m: 0.1,
+            translation_noise_per_m: 0.02,
             translation_noise_per_rad: 0.02,
-            rotation_noise_per_rad: 0.1,
-            rotation_noise_per_m: 0.05,
+            rotation_noise_per_rad: 0.03,
+            rotation_noise_per_m: 0.01,
             min_translation_noise_m: 0.005,
             min_rotation_noise_rad: 0.005,
         }
@@ -241,8 +262,10 @@ impl Default for SensorConfig {
     }
 }
 
-/// Each particle's drawn pose is refined by climbing the sensor model against its own
-/// map (see `models/refine.rs`).
+/// Each particle's drawn pose can be refined by climbing the sensor model against its
+/// own map (see `models/refine.rs`). Off by default: with laser-stabilized odometry
+/// the paper's plain filter maps better (it keeps the particles diverse for loop
+/// closures); with raw odometry, turn it on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
@@ -257,7 +280,7 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { enabled: true, linear_step_m: 0.05, angular_step_rad: 0.02, halvings: 3, max_evaluations: 60 }
+        RefineConfig { enabled: false, linear_step_m: 0.05, angular_step_rad: 0.02, halvings: 3, max_evaluations: 60 }
     }
 }
 

@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod filter;
+pub mod frontend;
 pub mod geometry;
 pub mod grid;
 pub mod io;

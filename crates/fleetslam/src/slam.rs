@@ -5,8 +5,9 @@
 //! `step`, so a caller can show progress or stop early; the partial map and
 //! trajectory are available at any moment.
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, MotionSource};
 use crate::filter::{Motion, ParticleFilter, PathNode};
+use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, LaserScan, ParseError};
@@ -45,6 +46,14 @@ pub struct SingleRobotMapper {
     config: Config,
     records: Vec<ScanRecord>,
     filter: ParticleFilter,
+    /// The front end, when the action model is fed laser-stabilized odometry.
+    lodometry: Option<Lodometry>,
+    /// Whether the log's odometry moves at all (a log without odometry has it
+    /// filled in as a constant).
+    has_odometry: bool,
+    /// The pose stream that moves the robot between scans (lodometry or raw
+    /// odometry), one per scan read so far.
+    motion_poses: Vec<Pose2>,
     next: usize,
     /// Index of the last scan that entered the filter.
     last_used: Option<usize>,
@@ -72,11 +81,23 @@ impl SingleRobotMapper {
     }
 
     pub fn from_records(records: Vec<ScanRecord>, config: Config) -> Self {
-        let mut filter = ParticleFilter::new(&config);
-        // The map's frame is the first scan's odometry pose, as odometry reports it.
-        let start = records.first().map(|r| r.odom).unwrap_or(Pose2::IDENTITY);
-        filter.add_instance(|_| start);
-        SingleRobotMapper { config, records, filter, next: 0, last_used: None, update_secs: Vec::new() }
+        let filter = ParticleFilter::new(&config);
+        let lodometry = match config.input.motion {
+            MotionSource::Lodometry => Some(Lodometry::new(config.lodometry.clone())),
+            MotionSource::Odometry => None,
+        };
+        let has_odometry = records.windows(2).any(|w| w[0].odom != w[1].odom);
+        SingleRobotMapper {
+            config,
+            motion_poses: Vec::with_capacity(records.len()),
+            records,
+            filter,
+            lodometry,
+            has_odometry,
+            next: 0,
+            last_used: None,
+            update_secs: Vec::new(),
+        }
     }
 
     pub fn config(&self) -> &Config {
@@ -110,20 +131,10 @@ impl SingleRobotMapper {
         end - start
     }
 
+    /// One scan: the front end's pose for it, then (if the robot moved enough since
+    /// the last scan the filter took) one filter update.
     fn process(&mut self, i: usize) {
         let record = &self.records[i];
-        let motion = match self.last_used {
-            None => Motion::Stay,
-            Some(j) => {
-                let increment = self.records[j].odom.between(&record.odom);
-                let d = &self.config.decimation;
-                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
-                    return;
-                }
-                Motion::Forward(increment)
-            }
-        };
-        let t0 = Instant::now();
         let s = &record.scan;
         let prepared = PreparedScan::new(
             &s.ranges_m,
@@ -133,9 +144,40 @@ impl SingleRobotMapper {
             &s.robot_from_laser,
             &self.config.sensor,
         );
+        let pose = match &mut self.lodometry {
+            Some(front_end) => front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), &prepared),
+            None => record.odom,
+        };
+        self.motion_poses.push(pose);
+        let motion = match self.last_used {
+            None => {
+                // The map's frame is the first scan's pose as the motion source has it.
+                self.filter.add_instance(|_| pose);
+                Motion::Stay
+            }
+            Some(j) => {
+                let increment = self.motion_poses[j].between(&pose);
+                let d = &self.config.decimation;
+                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
+                    return;
+                }
+                Motion::Forward(increment)
+            }
+        };
+        let t1 = Instant::now();
         self.filter.update(0, motion, &prepared, i as u32);
         self.last_used = Some(i);
-        self.update_secs.push(t0.elapsed().as_secs_f64());
+        self.update_secs.push(t1.elapsed().as_secs_f64());
+    }
+
+    /// The front end's counts and timings, when it runs.
+    pub fn lodometry_stats(&self) -> Option<LodometryStats> {
+        self.lodometry.as_ref().map(|l| l.stats())
+    }
+
+    /// The motion source's pose (lodometry or odometry) of every scan read so far.
+    pub fn motion_poses(&self) -> &[Pose2] {
+        &self.motion_poses
     }
 
     pub fn stats(&self) -> MapperStats {
@@ -160,36 +202,40 @@ impl SingleRobotMapper {
         self.filter.grid_memory()
     }
 
+    fn best_path(&self) -> Vec<(u32, Pose2)> {
+        self.filter.best().instances.first().map(|r| PathNode::path(&r.path)).unwrap_or_default()
+    }
+
     /// The best particle's pose at every scan read so far. A scan the filter skipped
-    /// gets the pose chained by odometry from the last scan it processed.
+    /// gets the pose chained by the motion source (lodometry or odometry) from the
+    /// last scan it processed.
     pub fn trajectory(&self) -> Vec<Pose2> {
-        let path = PathNode::path(&self.filter.best().instances[0].path);
-        chain_by_odometry(&self.records[..self.next], &path)
+        chain_by_motion(&self.motion_poses, &self.best_path())
     }
 
     /// Indices of the scans that entered the filter (on the best particle's path).
     pub fn used_indices(&self) -> Vec<usize> {
-        PathNode::path(&self.filter.best().instances[0].path).into_iter().map(|(tag, _)| tag as usize).collect()
+        self.best_path().into_iter().map(|(tag, _)| tag as usize).collect()
     }
 }
 
-/// Poses for every record: at the path's own records their filtered pose, elsewhere
-/// the last filtered pose moved by the odometry since. Records before the path's
-/// first record are chained backwards from it.
-pub fn chain_by_odometry(records: &[ScanRecord], path: &[(u32, Pose2)]) -> Vec<Pose2> {
-    let mut out = Vec::with_capacity(records.len());
+/// Poses for every scan: at the path's own scans their filtered pose, elsewhere the
+/// last filtered pose moved by the motion source since (`motion_poses`, one per scan).
+/// Scans before the path's first are chained backwards from it.
+pub fn chain_by_motion(motion_poses: &[Pose2], path: &[(u32, Pose2)]) -> Vec<Pose2> {
     let Some(&(first_tag, first_pose)) = path.first() else {
-        return records.iter().map(|r| r.odom).collect();
+        return motion_poses.to_vec();
     };
+    let mut out = Vec::with_capacity(motion_poses.len());
     let mut anchor = (first_tag as usize, first_pose);
     let mut k = 0;
-    for (i, r) in records.iter().enumerate() {
+    for (i, pose_i) in motion_poses.iter().enumerate() {
         while k < path.len() && (path[k].0 as usize) <= i {
             anchor = (path[k].0 as usize, path[k].1);
             k += 1;
         }
         let (j, pose_j) = anchor;
-        out.push(pose_j * records[j.min(records.len() - 1)].odom.between(&r.odom));
+        out.push(pose_j * motion_poses[j.min(motion_poses.len() - 1)].between(pose_i));
     }
     out
 }
@@ -198,17 +244,12 @@ pub fn chain_by_odometry(records: &[ScanRecord], path: &[(u32, Pose2)]) -> Vec<P
 mod tests {
     use super::*;
 
-    fn record(t: f64, odom: Pose2) -> ScanRecord {
-        ScanRecord { stamp_secs: t, odom, scan: LaserScan::default() }
-    }
-
     #[test]
-    fn skipped_scans_are_chained_by_odometry() {
-        let records: Vec<ScanRecord> =
-            (0..5).map(|i| record(i as f64, Pose2::new(i as f64, 0.0, 0.0))).collect();
+    fn skipped_scans_are_chained_by_the_motion_source() {
+        let motion: Vec<Pose2> = (0..5).map(|i| Pose2::new(i as f64, 0.0, 0.0)).collect();
         // The filter moved scan 2 up by 1 m; scans 3 and 4 follow it.
         let path = vec![(0, Pose2::new(0.0, 0.0, 0.0)), (2, Pose2::new(2.0, 1.0, 0.0))];
-        let poses = chain_by_odometry(&records, &path);
+        let poses = chain_by_motion(&motion, &path);
         assert_eq!(poses.len(), 5);
         assert!((poses[1].x - 1.0).abs() < 1e-12 && poses[1].y.abs() < 1e-12);
         assert!((poses[4].x - 4.0).abs() < 1e-12 && (poses[4].y - 1.0).abs() < 1e-12);

@@ -93,7 +93,8 @@ mod tests {
             integrate_scan(&mut grid, &grid_cfg, &Pose2::IDENTITY, &scan);
         }
         let start = Pose2::new(0.08, -0.06, 0.04);
-        let (pose, score) = refine_pose(&RefineConfig::default(), &sensor, &grid, start, &scan);
+        let on = RefineConfig { enabled: true, ..RefineConfig::default() };
+        let (pose, score) = refine_pose(&on, &sensor, &grid, start, &scan);
         assert!(pose.x.abs() < 0.02 && pose.y.abs() < 0.02 && pose.theta.abs() < 0.01, "{pose:?}");
         assert!(score > sensor.log_likelihood(&grid, &start, &scan));
     }
