@@ -3,21 +3,10 @@
 #![allow(clippy::unwrap_used)] // a panic is how a test fails
 
 use fleetslam::io::carmen::{read_carmen, CarmenLog};
-use std::path::PathBuf;
 use std::time::Instant;
 
-fn datasets() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/datasets"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "SKIPPED: {} is absent; the real-log tests need the shared datasets",
-            dir.display()
-        );
-        None
-    }
-}
+mod common;
+use common::datasets;
 
 /// Reads `name` (timing it), or None if the datasets are absent.
 fn load(name: &str) -> Option<CarmenLog> {

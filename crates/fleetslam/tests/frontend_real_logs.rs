@@ -13,15 +13,8 @@ use fleetslam::Pose2;
 use std::path::PathBuf;
 use std::time::Instant;
 
-fn datasets() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/datasets"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("SKIPPED: {} is absent; the real-log lodometry tests need the shared datasets", dir.display());
-        None
-    }
-}
+mod common;
+use common::datasets;
 
 /// A relation `t1 t2 x y z roll pitch yaw`: the pose at t2 in the frame of t1.
 struct Relation {
