@@ -1,6 +1,6 @@
 """Maps the benchmark logs and prints a Markdown table of accuracy and speed.
 
-    python3 bench/real_logs.py [--logs intel aces ...] [--particles N] [--config FILE] [-o OUTDIR] [--json FILE]
+    python3 bench/real_logs.py [--logs intel aces ...] [--particles N] [--seeds 1 2 3] [--config FILE] [-o OUTDIR] [--json FILE]
 
 Each log is mapped with `fleetslam map` (the default config unless --config); the
 table gives the relation errors beside raw odometry's, wall and CPU time, the
@@ -11,6 +11,7 @@ Needs ../shared/datasets.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -26,7 +27,7 @@ LOGS = ["intel", "aces", "fr079", "mit-csail"]
 def run(name: str, outdir: Path, extra: list) -> dict:
     log_path = DATASETS / f"{name}.clf.gz"
     relations = DATASETS / f"{name}.relations"
-    out = outdir / name
+    out = outdir
     code = fleetslam_main(["map", str(log_path), "-o", str(out), "-q", *extra])
     if code != 0:
         raise SystemExit(f"fleetslam map {log_path} failed with exit code {code}")
@@ -41,7 +42,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--logs", nargs="+", default=LOGS, choices=LOGS + ["fr-clinic"])
     p.add_argument("--particles", type=int)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seeds", type=int, nargs="+", default=[None], metavar="SEED", help="one run per seed (results vary between seeds: compare over several)")
     p.add_argument("--config", type=Path)
     p.add_argument("-o", "--output", type=Path, default=Path("bench-out"))
     p.add_argument("--json", type=Path, help="also write the results as JSON")
@@ -52,21 +53,20 @@ def main() -> int:
     extra = []
     if args.particles:
         extra += ["--particles", str(args.particles)]
-    if args.seed is not None:
-        extra += ["--seed", str(args.seed)]
     if args.config:
         extra += ["--config", str(args.config)]
     rows = []
-    print("| log | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | peak RSS (MiB) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name in args.logs:
-        r = run(name, args.output, extra)
+    print("| log | seed | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | peak RSS (MiB) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, seed in itertools.product(args.logs, args.seeds):
+        seed_args = ["--seed", str(seed)] if seed is not None else []
+        r = run(name, args.output / (name if seed is None else f"{name}-seed{seed}"), extra + seed_args)
         rows.append(r)
         s, o, t, c = r["slam"], r["odometry"], r["run"]["timings"], r["run"]["counts"]
         fe = r["run"].get("lodometry")
         front = f"{fe['ms_per_scan_mean']:.2f} / {fe['ms_per_scan_max']:.1f}" if fe else "-"
         print(
-            f"| {name} | {r['run']['config']['filter']['particles']} "
+            f"| {name} | {r['run']['config']['filter']['seed']} | {r['run']['config']['filter']['particles']} "
             f"| {s['translation_mean_m']:.3f} ± {s['translation_std_m']:.3f} | {s['rotation_mean_deg']:.2f} ± {s['rotation_std_deg']:.2f} "
             f"| {o['translation_mean_m']:.2f} | {s['matched']}/{s['total']} | {c['scans_used']}/{c['scans_read']} "
             f"| {t['total_secs']:.1f} | {t['cpu_secs']:.1f} | {t['real_time_factor']:.1f} | {front} "
