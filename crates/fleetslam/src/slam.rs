@@ -5,7 +5,7 @@
 //! `step`, so a caller can show progress or stop early; the partial map and
 //! trajectory are available at any moment.
 
-use crate::config::{Config, ConfigError, MotionSource};
+use crate::config::{Config, ConfigError, MotionSource, SensorConfig};
 use crate::filter::{Motion, ParticleFilter, PathNode};
 use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
@@ -31,6 +31,20 @@ pub struct ScanRecord {
     /// world_from_robot in the odometry frame.
     pub odom: Pose2,
     pub scan: LaserScan,
+}
+
+impl ScanRecord {
+    /// The scan's end points, prepared once for the front end and all particles.
+    pub fn prepare(&self, sensor: &SensorConfig) -> PreparedScan {
+        let s = &self.scan;
+        PreparedScan::new(&s.ranges_m, s.angle_min_rad, s.angle_increment_rad, s.max_range_m, &s.robot_from_laser, sensor)
+    }
+}
+
+/// Whether the records' odometry moves at all: a log without odometry has it filled
+/// in as a constant, and the front end should then predict without it.
+pub fn odometry_moves(records: &[ScanRecord]) -> bool {
+    records.len() == 1 || records.windows(2).any(|w| w[0].odom != w[1].odom)
 }
 
 /// Counts and timings of a run so far.
@@ -86,7 +100,7 @@ impl SingleRobotMapper {
             MotionSource::Lodometry => Some(Lodometry::new(config.lodometry.clone())),
             MotionSource::Odometry => None,
         };
-        let has_odometry = records.windows(2).any(|w| w[0].odom != w[1].odom);
+        let has_odometry = odometry_moves(&records);
         SingleRobotMapper {
             config,
             motion_poses: Vec::with_capacity(records.len()),
@@ -135,15 +149,7 @@ impl SingleRobotMapper {
     /// the last scan the filter took) one filter update.
     fn process(&mut self, i: usize) {
         let record = &self.records[i];
-        let s = &record.scan;
-        let prepared = PreparedScan::new(
-            &s.ranges_m,
-            s.angle_min_rad,
-            s.angle_increment_rad,
-            s.max_range_m,
-            &s.robot_from_laser,
-            &self.config.sensor,
-        );
+        let prepared = record.prepare(&self.config.sensor);
         let pose = match &mut self.lodometry {
             Some(front_end) => front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), &prepared),
             None => record.odom,

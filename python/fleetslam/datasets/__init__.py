@@ -1,4 +1,4 @@
-"""Datasets: the built-in example log, and (in later versions) bag readers."""
+"""Datasets: the built-in example log."""
 
 from fleetslam.datasets.synthetic import write_room_log
 

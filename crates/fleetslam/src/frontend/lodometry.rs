@@ -28,7 +28,7 @@ use super::matcher::{match_scan, MatchResult, SearchWindow};
 use crate::config::SensorConfig;
 use crate::geometry::{normalize_angle, Pose2};
 use crate::models::scan::PreparedScan;
-use crate::slam::ScanRecord;
+use crate::slam::{odometry_moves, ScanRecord};
 use std::time::Instant;
 
 /// Where a scan's lodometric pose came from.
@@ -407,16 +407,9 @@ pub fn lodometry_for_records(
     config: &LodometryConfig,
     sensor: &SensorConfig,
 ) -> (Vec<Pose2>, LodometryStats) {
-    let has_odometry = records.len() == 1 || records.windows(2).any(|w| w[0].odom != w[1].odom);
+    let has_odometry = odometry_moves(records);
     let mut lodometry = Lodometry::new(config.clone());
-    let poses = records
-        .iter()
-        .map(|r| {
-            let s = &r.scan;
-            let prepared =
-                PreparedScan::new(&s.ranges_m, s.angle_min_rad, s.angle_increment_rad, s.max_range_m, &s.robot_from_laser, sensor);
-            lodometry.push(r.stamp_secs, has_odometry.then_some(r.odom), &prepared)
-        })
-        .collect();
+    let poses =
+        records.iter().map(|r| lodometry.push(r.stamp_secs, has_odometry.then_some(r.odom), &r.prepare(sensor))).collect();
     (poses, lodometry.stats())
 }
