@@ -45,6 +45,8 @@ pub struct LodometryConfig {
 
     // --- The brute-force (correlative) search around the predicted pose ---
     /// Half-width of the translation window (each axis) when odometry predicts.
+    /// Wide enough for ACES's fast start (0.15 m / 0.12 rad there cost the full
+    /// SLAM 0.095 m of relation error against 0.059 m), at ~0.7 ms per scan.
     pub search_window_m: f64,
     /// Half-width of the heading window when odometry predicts.
     pub search_window_rad: f64,
@@ -113,8 +115,8 @@ impl Default for LodometryConfig {
             segment_max_gap_m: 0.25,
             field_half_size_m: 20.0,
             field_margin_m: 2.0,
-            search_window_m: 0.15,
-            search_window_rad: 0.12,
+            search_window_m: 0.3,
+            search_window_rad: 0.25,
             no_odometry_window_m: 0.4,
             no_odometry_window_rad: 0.4,
             search_angle_step_rad: 0.01,
