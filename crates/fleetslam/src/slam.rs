@@ -149,9 +149,14 @@ impl SingleRobotMapper {
     /// the last scan the filter took) one filter update.
     fn process(&mut self, i: usize) {
         let record = &self.records[i];
-        let prepared = record.prepare(&self.config.sensor);
+        // The front end needs every scan's end points; without it, only the scans
+        // that pass decimation are prepared.
+        let mut prepared = None;
         let pose = match &mut self.lodometry {
-            Some(front_end) => front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), &prepared),
+            Some(front_end) => {
+                let scan = prepared.insert(record.prepare(&self.config.sensor));
+                front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), scan)
+            }
             None => record.odom,
         };
         self.motion_poses.push(pose);
@@ -170,10 +175,11 @@ impl SingleRobotMapper {
                 Motion::Forward(increment)
             }
         };
-        let t1 = Instant::now();
+        let t0 = Instant::now();
+        let prepared = prepared.unwrap_or_else(|| self.records[i].prepare(&self.config.sensor));
         self.filter.update(0, motion, &prepared, i as u32);
         self.last_used = Some(i);
-        self.update_secs.push(t1.elapsed().as_secs_f64());
+        self.update_secs.push(t0.elapsed().as_secs_f64());
     }
 
     /// The front end's counts and timings, when it runs.
