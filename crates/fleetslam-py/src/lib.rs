@@ -15,10 +15,12 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+mod team;
+
 create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
 create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
 
-fn to_py_err(e: SlamError) -> PyErr {
+pub(crate) fn to_py_err(e: SlamError) -> PyErr {
     match e {
         SlamError::Parse(e) => LogFormatError::new_err(e.to_string()),
         SlamError::Config(e) => ConfigError::new_err(e.to_string()),
@@ -41,8 +43,8 @@ fn resolve_config(text: &str, source_name: &str) -> PyResult<String> {
 
 /// A parsed CARMEN log.
 #[pyclass(frozen, name = "CarmenLog")]
-struct PyCarmenLog {
-    inner: Arc<CarmenLog>,
+pub(crate) struct PyCarmenLog {
+    pub(crate) inner: Arc<CarmenLog>,
 }
 
 #[pymethods]
@@ -89,7 +91,7 @@ impl PyCarmenLog {
     }
 }
 
-fn poses_array<'py>(py: Python<'py>, poses: &[fleetslam::Pose2]) -> Bound<'py, PyArray2<f64>> {
+pub(crate) fn poses_array<'py>(py: Python<'py>, poses: &[fleetslam::Pose2]) -> Bound<'py, PyArray2<f64>> {
     let flat: Vec<f64> = poses.iter().flat_map(|p| [p.x, p.y, p.theta]).collect();
     let a = PyArray1::from_vec_bound(py, flat);
     a.reshape([poses.len(), 3]).unwrap_or_else(|_| PyArray2::zeros_bound(py, [0, 3], false))
@@ -223,5 +225,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_carmen, m)?)?;
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;
+    team::register(m)?;
     Ok(())
 }

@@ -17,6 +17,7 @@ pub struct Config {
     pub refine: RefineConfig,
     pub grid: GridConfig,
     pub filter: FilterConfig,
+    pub team: TeamConfig,
 }
 
 impl Default for Config {
@@ -30,6 +31,7 @@ impl Default for Config {
             refine: RefineConfig::default(),
             grid: GridConfig::default(),
             filter: FilterConfig::default(),
+            team: TeamConfig::default(),
         }
     }
 }
@@ -139,6 +141,16 @@ impl Config {
         }
         if !non_negative(self.decimation.min_rotation_rad) {
             return bad("decimation", "min_rotation_rad", "must be >= 0");
+        }
+        for (field, v) in [
+            ("stationary_update_s", self.team.stationary_update_s),
+            ("teammate_margin_m", self.team.teammate_margin_m),
+            ("teammate_time_s", self.team.teammate_time_s),
+            ("join_time_s", self.team.join_time_s),
+        ] {
+            if !non_negative(v) {
+                return bad("team", field, "must be a finite number >= 0");
+            }
         }
         Ok(())
     }
@@ -325,6 +337,53 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         FilterConfig { particles: 30, resample_threshold: 0.5, seed: 1, parallel: true }
+    }
+}
+
+/// How the team filter lets robots into the map (paper, sections III-B to III-G).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TeamMode {
+    /// Every robot's initial pose is known (team.toml [initial_poses]; eq. 4).
+    Known,
+    /// Robots join at their first encounter; their data before it is dropped (Fig. 5).
+    Join,
+    /// Joins plus acausal instances that drive back through the data before the
+    /// encounter (Fig. 7).
+    Virtual,
+}
+
+/// The team filter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TeamConfig {
+    /// "virtual" (default), "join" or "known".
+    pub mode: TeamMode,
+    /// A robot standing still gets one filter update per this many seconds of its
+    /// data even though decimation would skip its scans, so that its pose
+    /// hypotheses keep their spread while resampling driven by the moving robots
+    /// copies whole particles (the paper's impoverishment warning, section III-B).
+    /// 0 turns it off.
+    pub stationary_update_s: f64,
+    /// Beams ending within a teammate's radius plus this margin are dropped (m).
+    pub teammate_margin_m: f64,
+    /// An instance counts as a teammate of an update when its current scan is this
+    /// close in time to the updated scan (s): instances at other times are elsewhere.
+    pub teammate_time_s: f64,
+    /// An encounter joins the observed robot only if one of its scans lies within
+    /// this time of the encounter (s).
+    pub join_time_s: f64,
+}
+
+impl Default for TeamConfig {
+    fn default() -> Self {
+        TeamConfig {
+            mode: TeamMode::Virtual,
+            stationary_update_s: 5.0,
+            teammate_margin_m: 0.15,
+            teammate_time_s: 0.5,
+            join_time_s: 1.0,
+        }
     }
 }
 

@@ -10,5 +10,6 @@ pub mod grid;
 pub mod io;
 pub mod models;
 pub mod slam;
+pub mod team;
 
 pub use geometry::Pose2;

@@ -41,6 +41,20 @@ impl ScanRecord {
     }
 }
 
+/// One laser's scans of a log, each with its odometry pose.
+pub fn scan_records(log: &CarmenLog, laser_id: u8) -> Result<Vec<ScanRecord>, SlamError> {
+    let scans = log.scans_of(laser_id);
+    if scans.is_empty() {
+        return Err(SlamError::NoScans { source_name: log.source.clone(), laser_id, total: log.scans.len() });
+    }
+    let odometry = log.scan_odometry(&scans)?;
+    Ok(scans
+        .into_iter()
+        .zip(odometry)
+        .map(|(scan, odom)| ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })
+        .collect())
+}
+
 /// Whether the records' odometry moves at all: a log without odometry has it filled
 /// in as a constant, and the front end should then predict without it.
 pub fn odometry_moves(records: &[ScanRecord]) -> bool {
@@ -77,20 +91,7 @@ pub struct SingleRobotMapper {
 impl SingleRobotMapper {
     pub fn new(log: &CarmenLog, config: Config) -> Result<Self, SlamError> {
         config.validate("config")?;
-        let scans = log.scans_of(config.input.laser_id);
-        if scans.is_empty() {
-            return Err(SlamError::NoScans {
-                source_name: log.source.clone(),
-                laser_id: config.input.laser_id,
-                total: log.scans.len(),
-            });
-        }
-        let odometry = log.scan_odometry(&scans)?;
-        let records = scans
-            .into_iter()
-            .zip(odometry)
-            .map(|(scan, odom)| ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })
-            .collect();
+        let records = scan_records(log, config.input.laser_id)?;
         Ok(Self::from_records(records, config))
     }
 
@@ -163,7 +164,7 @@ impl SingleRobotMapper {
         let motion = match self.last_used {
             None => {
                 // The map's frame is the first scan's pose as the motion source has it.
-                self.filter.add_instance(|_| pose);
+                self.filter.add_instance(|_, _| pose);
                 Motion::Stay
             }
             Some(j) => {

@@ -6,4 +6,4 @@ pub mod resample;
 pub mod rng;
 
 pub use ancestry::PathNode;
-pub use particles::{Motion, Particle, ParticleFilter, RobotInstance};
+pub use particles::{Motion, Particle, ParticleFilter, RobotInstance, Teammates};

@@ -79,21 +79,38 @@ impl ParticleFilter {
         }
     }
 
-    /// Adds a robot instance to every particle, at a pose computed per particle (eq. 6
-    /// and 8: the observer's pose in that particle composed with the measured relative
-    /// pose). Returns the instance's index.
-    pub fn add_instance(&mut self, pose_in: impl Fn(&Particle) -> Pose2) -> usize {
-        for p in &mut self.particles {
-            let pose = pose_in(p);
+    /// Adds a robot instance to every particle, at a pose computed per particle from
+    /// its index and contents (eq. 6 and 8: the observer's pose in that particle
+    /// composed with the measured relative pose). Returns the instance's index.
+    pub fn add_instance(&mut self, pose_in: impl Fn(usize, &Particle) -> Pose2) -> usize {
+        for (i, p) in self.particles.iter_mut().enumerate() {
+            let pose = pose_in(i, p);
             p.instances.push(RobotInstance { pose, path: None });
         }
         self.particles.first().map(|p| p.instances.len() - 1).unwrap_or(0)
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Number of updates so far (keys the random streams).
+    pub fn step(&self) -> u64 {
+        self.step
     }
 
     /// One update of one instance with one record: predict with the action model,
     /// weigh with the sensor model, resample if the effective sample size is low, add
     /// the scan to the map, and extend the instance's path with `tag`.
     pub fn update(&mut self, instance: usize, motion: Motion, scan: &PreparedScan, tag: u32) {
+        self.update_among(instance, motion, scan, tag, &Teammates::NONE)
+    }
+
+    /// `update`, with the beams that strike a teammate dropped before S and M: the
+    /// end points within `teammates.radius_m` of another instance's pose in the same
+    /// particle (paper, section III-B: observations induced by other robots are
+    /// excluded).
+    pub fn update_among(&mut self, instance: usize, motion: Motion, scan: &PreparedScan, tag: u32, teammates: &Teammates) {
         let step = self.step;
         self.step += 1;
         self.stats.updates += 1;
@@ -102,14 +119,16 @@ impl ParticleFilter {
         // Predict (A or Ā, then the scan-matching refinement) and weigh (S against
         // the particle's own map, before M sees the scan).
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
-            let Some(robot) = p.instances.get_mut(instance) else { return };
+            let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
             let drawn = match motion {
-                Motion::Stay => robot.pose,
-                Motion::Forward(u) => motion_model.sample_forward(&robot.pose, &u, &mut rng),
-                Motion::Reverse(u) => motion_model.sample_reverse(&robot.pose, &u, &mut rng),
+                Motion::Stay => before,
+                Motion::Forward(u) => motion_model.sample_forward(&before, &u, &mut rng),
+                Motion::Reverse(u) => motion_model.sample_reverse(&before, &u, &mut rng),
             };
-            let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, scan);
+            let masked = teammates.mask(&p.instances, instance, &drawn, scan);
+            let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan));
+            let Some(robot) = p.instances.get_mut(instance) else { return };
             robot.pose = pose;
             p.log_weight += log_likelihood;
         });
@@ -138,7 +157,8 @@ impl ParticleFilter {
             let Some(robot) = p.instances.get_mut(instance) else { return };
             let pose = robot.pose;
             robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
-            integrate_scan(&mut p.map, grid, &pose, scan);
+            let masked = teammates.mask(&p.instances, instance, &pose, scan);
+            integrate_scan(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan));
         });
     }
 
@@ -159,6 +179,41 @@ impl ParticleFilter {
 
     pub fn grid_memory(&self) -> GridMemory {
         TiledGrid::memory(self.particles.iter().map(|p| &p.map))
+    }
+}
+
+/// The other robot instances whose beams-on-teammates mask applies to an update.
+#[derive(Clone, Debug, Default)]
+pub struct Teammates {
+    /// Instance indices (never the updated one).
+    pub instances: Vec<usize>,
+    /// End points this close to a teammate's centre are dropped (its radius plus a
+    /// margin).
+    pub radius_m: f64,
+}
+
+impl Teammates {
+    pub const NONE: Teammates = Teammates { instances: Vec::new(), radius_m: 0.0 };
+
+    /// The scan without the end points near a teammate, or None when no teammate is
+    /// near enough to matter (the common case: no copy is made).
+    fn mask(&self, instances: &[RobotInstance], updated: usize, world_from_robot: &Pose2, scan: &PreparedScan) -> Option<PreparedScan> {
+        if self.instances.is_empty() {
+            return None;
+        }
+        let robot_from_world = world_from_robot.inverse();
+        let centres: Vec<(f64, f64)> = self
+            .instances
+            .iter()
+            .filter(|&&j| j != updated)
+            .filter_map(|&j| instances.get(j))
+            .map(|other| robot_from_world.transform_point(other.pose.x, other.pose.y))
+            .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + self.radius_m)
+            .collect();
+        if centres.is_empty() {
+            return None;
+        }
+        Some(scan.without_points_near(&centres, self.radius_m))
     }
 }
 
@@ -194,7 +249,7 @@ mod tests {
         cfg.filter.parallel = parallel;
         cfg.filter.seed = 11;
         let mut f = ParticleFilter::new(&cfg);
-        f.add_instance(|_| Pose2::IDENTITY);
+        f.add_instance(|_, _| Pose2::IDENTITY);
         let scan = corridor_scan(&cfg);
         f.update(0, Motion::Stay, &scan, 0);
         for t in 1..30 {
@@ -215,7 +270,7 @@ mod tests {
         cfg.filter.particles = 50;
         cfg.filter.resample_threshold = 1.0; // resample every step
         let mut f = ParticleFilter::new(&cfg);
-        f.add_instance(|_| Pose2::IDENTITY);
+        f.add_instance(|_, _| Pose2::IDENTITY);
         let scan = corridor_scan(&cfg);
         // Drive 30 m down the corridor: the tiles left behind are no longer written,
         // so after resampling the particles share them.
@@ -239,7 +294,7 @@ mod tests {
         cfg.filter.particles = 100;
         cfg.motion.rotation_noise_per_rad = 1.0;
         let mut f = ParticleFilter::new(&cfg);
-        f.add_instance(|_| Pose2::IDENTITY);
+        f.add_instance(|_, _| Pose2::IDENTITY);
         let scan = corridor_scan(&cfg);
         f.update(0, Motion::Stay, &scan, 0);
         for t in 1..20 {

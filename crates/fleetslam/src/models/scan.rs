@@ -17,6 +17,8 @@ pub struct PreparedScan {
     pub clear_ends_in_robot: Vec<(f64, f64)>,
     /// The subset of `hits_in_robot` scored by S (every `beam_step`-th beam).
     pub scored_in_robot: Vec<(f64, f64)>,
+    /// The farthest end point's distance from the robot centre (m).
+    pub reach_m: f64,
 }
 
 impl PreparedScan {
@@ -52,6 +54,26 @@ impl PreparedScan {
                 scan.scored_in_robot.push(p);
             }
         }
+        scan.reach_m = scan
+            .hits_in_robot
+            .iter()
+            .chain(&scan.clear_ends_in_robot)
+            .map(|&(x, y)| x.hypot(y))
+            .fold(0.0, f64::max);
         scan
+    }
+
+    /// A copy without the end points within `radius_m` of any of `centres` (robot
+    /// frame): the beams that struck another robot.
+    pub fn without_points_near(&self, centres: &[(f64, f64)], radius_m: f64) -> PreparedScan {
+        let r2 = radius_m * radius_m;
+        let far = |&&(x, y): &&(f64, f64)| centres.iter().all(|&(cx, cy)| (x - cx).powi(2) + (y - cy).powi(2) > r2);
+        PreparedScan {
+            origin_in_robot: self.origin_in_robot,
+            hits_in_robot: self.hits_in_robot.iter().filter(far).copied().collect(),
+            clear_ends_in_robot: self.clear_ends_in_robot.clone(),
+            scored_in_robot: self.scored_in_robot.iter().filter(far).copied().collect(),
+            reach_m: self.reach_m,
+        }
     }
 }

@@ -1,0 +1,223 @@
+//! Bindings of the team filter.
+
+use crate::{poses_array, to_py_err, ConfigError, PyCarmenLog};
+use fleetslam::config::Config;
+use fleetslam::team::{TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
+use fleetslam::Pose2;
+use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use std::collections::BTreeMap;
+
+create_exception!(_native, TeamDataError, PyValueError, "A team dataset that cannot be mapped; the message says why.");
+
+fn team_err(e: TeamError) -> PyErr {
+    match e {
+        TeamError::Config(e) => ConfigError::new_err(e.to_string()),
+        e => TeamDataError::new_err(e.to_string()),
+    }
+}
+
+/// The team filter over a team's logs, driven in chunks by `step`.
+#[pyclass(name = "TeamMapper")]
+pub(crate) struct PyTeamMapper {
+    inner: TeamMapper,
+}
+
+#[pymethods]
+impl PyTeamMapper {
+    /// `robots`: (name, CarmenLog) pairs; `initial_poses`: name -> (x, y, theta).
+    #[new]
+    #[pyo3(signature = (robots, origin, robot_radius_m = 0.2, detector_sigma_xy_m = 0.03, detector_sigma_theta_rad = 0.02,
+                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        robots: Vec<(String, PyRef<'_, PyCarmenLog>)>,
+        origin: String,
+        robot_radius_m: f64,
+        detector_sigma_xy_m: f64,
+        detector_sigma_theta_rad: f64,
+        initial_poses: BTreeMap<String, (f64, f64, f64)>,
+        config_toml: &str,
+        config_source: &str,
+    ) -> PyResult<Self> {
+        let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
+        let logs: Vec<(String, std::sync::Arc<fleetslam::io::carmen::CarmenLog>)> =
+            robots.iter().map(|(n, l)| (n.clone(), l.inner.clone())).collect();
+        let laser_id = config.input.laser_id;
+        let data = py
+            .allow_threads(|| logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, laser_id)).collect::<Result<Vec<_>, _>>())
+            .map_err(to_py_err)?;
+        let spec = TeamSpec {
+            origin,
+            robot_radius_m,
+            detector_sigma_xy_m,
+            detector_sigma_theta_rad,
+            initial_poses: initial_poses.into_iter().map(|(k, (x, y, t))| (k, Pose2::new(x, y, t))).collect(),
+        };
+        let inner = TeamMapper::new(data, spec, config).map_err(team_err)?;
+        Ok(PyTeamMapper { inner })
+    }
+
+    /// Processes up to `max_work` events (scans and detections; once the data has
+    /// ended, drain cycles) with the GIL released; returns how many events were read.
+    fn step(&mut self, py: Python<'_>, max_work: usize) -> usize {
+        let inner = &mut self.inner;
+        py.allow_threads(|| inner.step(max_work))
+    }
+
+    #[getter]
+    fn done(&self) -> bool {
+        self.inner.done()
+    }
+
+    #[getter]
+    fn event_count(&self) -> usize {
+        self.inner.event_count()
+    }
+
+    #[getter]
+    fn events_read(&self) -> usize {
+        self.inner.events_read()
+    }
+
+    #[getter]
+    fn config_toml(&self) -> String {
+        self.inner.config().to_toml()
+    }
+
+    #[getter]
+    fn robot_names(&self) -> Vec<String> {
+        self.inner.robot_names()
+    }
+
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.inner.warnings.clone()
+    }
+
+    /// Robot r's poses at every scan that entered the map: (stamps (N,), poses (N, 3)).
+    fn trajectory<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+        self.check(robot)?;
+        let t = self.inner.trajectory(robot);
+        let stamps: Vec<f64> = t.iter().map(|x| x.1).collect();
+        let poses: Vec<Pose2> = t.iter().map(|x| x.2).collect();
+        Ok((PyArray1::from_vec_bound(py, stamps), poses_array(py, &poses)))
+    }
+
+    /// Robot r's causal and acausal instance paths on the best particle, each (K, 3)
+    /// in the order driven (the acausal one runs back in time).
+    fn instance_paths<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        self.check(robot)?;
+        let (c, a) = self.inner.instance_paths(robot);
+        let poses = |v: fleetslam::team::InstancePath| v.into_iter().map(|x| x.1).collect::<Vec<_>>();
+        Ok((poses_array(py, &poses(c)), poses_array(py, &poses(a))))
+    }
+
+    /// The best particle's map: (log_odds (H, W) float32, row 0 the lowest y, 0.0
+    /// unknown; resolution_m; (origin_x_m, origin_y_m)).
+    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {
+        let grid = self.inner.best_map();
+        let (data, w, h, (cx, cy)) = grid.to_dense();
+        let res = grid.resolution_m();
+        let a = PyArray1::from_vec_bound(py, data).reshape([h, w])?;
+        Ok((a, res, (cx as f64 * res, cy as f64 * res)))
+    }
+
+    /// Every ROBOTSEEN line and what became of it, as dicts.
+    fn encounters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let names = self.inner.robot_names();
+        let out = PyList::empty_bound(py);
+        for e in self.inner.encounters() {
+            let d = PyDict::new_bound(py);
+            d.set_item("stamp", e.stamp_secs)?;
+            d.set_item("observer", &names[e.observer])?;
+            d.set_item("observed", &e.observed_name)?;
+            d.set_item("x", e.pose.x)?;
+            d.set_item("y", e.pose.y)?;
+            d.set_item("theta", e.pose.theta)?;
+            d.set_item("line", e.line)?;
+            d.set_item("instance", e.instance.map(|k| k.name()).unwrap_or(""))?;
+            d.set_item("outcome", e.outcome.name())?;
+            d.set_item("note", e.note.clone())?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// One dict per robot: counts, how and when it joined, the scans in the map.
+    fn reports<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let names = self.inner.robot_names();
+        let out = PyList::empty_bound(py);
+        for r in self.inner.reports() {
+            let d = PyDict::new_bound(py);
+            d.set_item("name", &r.name)?;
+            d.set_item("scans", r.scans)?;
+            d.set_item("scans_read", r.scans_read)?;
+            d.set_item("kept", r.kept)?;
+            d.set_item("updates", r.updates)?;
+            d.set_item("first_stamp", r.first_stamp)?;
+            d.set_item("last_stamp", r.last_stamp)?;
+            d.set_item("joined", r.join.is_some())?;
+            let (at, by, via, encounter) = match &r.join {
+                None => (None, None, None, None),
+                Some(j) => match &j.via {
+                    Via::Origin => (Some(j.stamp_secs), None, Some("origin"), None),
+                    Via::Known => (Some(j.stamp_secs), None, Some("known"), None),
+                    Via::Encounter { observer, instance, encounter } => {
+                        (Some(j.stamp_secs), Some(names[*observer].clone()), Some(instance.name()), Some(*encounter))
+                    }
+                },
+            };
+            d.set_item("joined_at", at)?;
+            d.set_item("joined_by", by)?;
+            d.set_item("via", via)?;
+            d.set_item("encounter", encounter)?;
+            d.set_item("in_map", r.in_map)?;
+            d.set_item("scans_in_map", r.in_map.map(|(a, b)| b + 1 - a).unwrap_or(0))?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Update timings: (secs (U,), backlog (U,)), and counts and grid memory.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new_bound(py);
+        let t = self.inner.timings();
+        d.set_item("update_secs", PyArray1::from_vec_bound(py, t.iter().map(|x| x.secs).collect()))?;
+        d.set_item("backlog", PyArray1::from_vec_bound(py, t.iter().map(|x| x.backlog as u64).collect()))?;
+        let f = &self.inner.filter().stats;
+        d.set_item("updates", f.updates)?;
+        d.set_item("resamples", f.resamples)?;
+        d.set_item("effective_sample_size", f.last_effective_sample_size)?;
+        d.set_item("particles", self.inner.filter().particles.len())?;
+        let m = self.inner.grid_memory();
+        let g = PyDict::new_bound(py);
+        g.set_item("tile_refs", m.tile_refs)?;
+        g.set_item("unique_tiles", m.unique_tiles)?;
+        g.set_item("shared_tiles", m.shared_tiles)?;
+        g.set_item("tile_bytes", m.tile_bytes)?;
+        g.set_item("slot_bytes", m.slot_bytes)?;
+        d.set_item("grid", g)?;
+        Ok(d)
+    }
+}
+
+impl PyTeamMapper {
+    fn check(&self, robot: usize) -> PyResult<()> {
+        let n = self.inner.robot_names().len();
+        if robot >= n {
+            return Err(pyo3::exceptions::PyIndexError::new_err(format!("robot index {robot} out of range (team of {n})")));
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("TeamDataError", m.py().get_type_bound::<TeamDataError>())?;
+    m.add_class::<PyTeamMapper>()?;
+    Ok(())
+}

@@ -1,0 +1,815 @@
+//! The team filter: robots join the map at encounters, and virtual (acausal) robots
+//! drive back through the data recorded before the join (paper, sections III-B to
+//! III-H; Fig. 5 and Fig. 7).
+//!
+//! Every robot's scans go through its own front end (lodometry or odometry) and
+//! decimation as they arrive, and the kept ones are queued. Mapping starts with the
+//! origin robot. An encounter (a ROBOTSEEN line) is attached to the observer's first
+//! kept scan at or after it, and fires when an instance of the observer reaches that
+//! scan, forwards (causal) or backwards (acausal). If the observed robot is not in the
+//! map yet, it joins there: its pose in each particle is the observer's pose composed
+//! with the measurement (eq. 6 and 8), and in virtual mode it gets two instances, a
+//! causal one that goes on through the scans after the encounter and an acausal one
+//! that goes back through the scans before it with the time-reversed action model.
+//! Encounters popped by acausal instances join further robots (Fig. 8).
+//!
+//! Each arriving kept scan of a joined robot triggers one causal and one acausal
+//! update of that robot, so old and new data are processed at the same rate and the
+//! cost of one arrival is bounded (section III-H) whatever the backlog; when the data
+//! ends, the queues drain at the same pace.
+//!
+//! Impoverishment (section III-B): resampling driven by moving robots copies whole
+//! particles, so a robot standing still keeps ever fewer distinct pose hypotheses.
+//! Resampling happens only when the effective sample size is low, and a robot that
+//! stands still still gets one update per `[team] stationary_update_s` of its data:
+//! the action model's floor noise re-spreads its hypotheses and its own scans weigh
+//! them again.
+
+use crate::config::{Config, ConfigError, MotionSource, TeamMode};
+use crate::filter::particles::Teammates;
+use crate::filter::rng::{mix64, stream};
+use crate::filter::{Motion, ParticleFilter, PathNode};
+use crate::geometry::Pose2;
+use crate::grid::{GridMemory, TiledGrid};
+use crate::io::carmen::{CarmenLog, RobotSeen};
+use crate::slam::{chain_by_motion, odometry_moves, scan_records, ScanRecord, SlamError};
+use crate::frontend::Lodometry;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use std::collections::{BTreeMap, VecDeque};
+use std::time::Instant;
+
+/// (scan index, pose) along one instance's path, in the order it was driven.
+pub type InstancePath = Vec<(u32, Pose2)>;
+
+/// What a team dataset says about the team as a whole (its `team.toml`).
+#[derive(Clone, Debug)]
+pub struct TeamSpec {
+    /// The robot that seeds the map; its first pose defines the map frame.
+    pub origin: String,
+    pub robot_radius_m: f64,
+    /// Detector noise (standard deviations), used to spread the joining robot's
+    /// pose over the particles.
+    pub detector_sigma_xy_m: f64,
+    pub detector_sigma_theta_rad: f64,
+    /// Each robot's pose at its first scan, in one common frame (known mode).
+    pub initial_poses: BTreeMap<String, Pose2>,
+}
+
+/// One robot's data.
+#[derive(Clone, Debug)]
+pub struct TeamRobotData {
+    pub name: String,
+    pub source: String,
+    pub records: Vec<ScanRecord>,
+    pub detections: Vec<RobotSeen>,
+}
+
+impl TeamRobotData {
+    /// A robot's data from its log: one laser's scans with their odometry, and the
+    /// log's ROBOTSEEN lines.
+    pub fn from_log(name: &str, log: &CarmenLog, laser_id: u8) -> Result<Self, SlamError> {
+        Ok(TeamRobotData {
+            name: name.to_string(),
+            source: log.source.clone(),
+            records: scan_records(log, laser_id)?,
+            detections: log.detections.clone(),
+        })
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TeamError {
+    #[error("the team has no robots")]
+    NoRobots,
+    #[error("origin robot {0:?} is not in the team (robots: {1})")]
+    UnknownOrigin(String, String),
+    #[error("robot {0:?} appears twice in the team")]
+    DuplicateRobot(String),
+    #[error("known mode needs every robot's initial pose; team.toml [initial_poses] lacks {0}")]
+    MissingInitialPoses(String),
+    #[error("robot {0:?} has no scans")]
+    NoScans(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InstanceKind {
+    Causal,
+    Acausal,
+}
+
+impl InstanceKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            InstanceKind::Causal => "causal",
+            InstanceKind::Acausal => "acausal",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// This encounter joined the observed robot.
+    Joined,
+    /// The observed robot was already in the map (recorded, not used).
+    Ignored,
+    /// The observer's data at that time never entered the map, or the encounter
+    /// could not be used (see its note).
+    Unused,
+}
+
+impl Outcome {
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Joined => "joined",
+            Outcome::Ignored => "ignored",
+            Outcome::Unused => "unused",
+        }
+    }
+}
+
+/// One ROBOTSEEN line and what became of it.
+#[derive(Clone, Debug)]
+pub struct Encounter {
+    pub stamp_secs: f64,
+    pub observer: usize,
+    /// Index of the observed robot, None when the name is not a robot of the team.
+    pub observed: Option<usize>,
+    pub observed_name: String,
+    /// The observed robot's centre in the observer's robot frame.
+    pub pose: Pose2,
+    /// The line in the observer's log.
+    pub line: usize,
+    /// Which instance of the observer reached it.
+    pub instance: Option<InstanceKind>,
+    pub outcome: Outcome,
+    pub note: Option<String>,
+}
+
+/// How a robot came into the map.
+#[derive(Clone, Debug)]
+pub enum Via {
+    Origin,
+    Known,
+    Encounter { observer: usize, instance: InstanceKind, encounter: usize },
+}
+
+#[derive(Clone, Debug)]
+pub struct JoinInfo {
+    pub stamp_secs: f64,
+    pub via: Via,
+}
+
+/// Where an instance is in its robot's queue of kept scans.
+#[derive(Clone, Debug)]
+struct Cursor {
+    instance: usize,
+    /// Next kept position to process (causal: upwards; acausal: downwards, -1 when
+    /// the queue is empty).
+    next: isize,
+    /// The kept position of the scan the instance is at now, once it has one.
+    at: Option<usize>,
+}
+
+#[derive(Debug)]
+struct Robot {
+    name: String,
+    records: Vec<ScanRecord>,
+    front_end: Option<Lodometry>,
+    has_odometry: bool,
+    /// Stamp and motion-source pose of every scan read so far.
+    stamps: Vec<f64>,
+    motion_poses: Vec<Pose2>,
+    /// Scan indices kept by decimation, in time order (the queue).
+    kept: Vec<usize>,
+    /// Encounters (indices) attached to each kept position.
+    attached: Vec<Vec<usize>>,
+    /// Encounters not yet attached (no kept scan at or after them yet).
+    pending: VecDeque<usize>,
+    join: Option<JoinInfo>,
+    causal: Option<Cursor>,
+    acausal: Option<Cursor>,
+}
+
+impl Robot {
+    fn kept_stamp(&self, p: usize) -> f64 {
+        self.stamps[self.kept[p]]
+    }
+
+    fn kept_pose(&self, p: usize) -> Pose2 {
+        self.motion_poses[self.kept[p]]
+    }
+
+    /// The motion source's pose at time `t`, interpolated between the scans read so
+    /// far (held at the ends).
+    fn motion_at(&self, t: f64) -> Pose2 {
+        let n = self.stamps.len();
+        let k = self.stamps.partition_point(|&s| s <= t);
+        if k == 0 {
+            return self.motion_poses[0];
+        }
+        if k >= n {
+            return self.motion_poses[n - 1];
+        }
+        let (t0, t1) = (self.stamps[k - 1], self.stamps[k]);
+        let a = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
+        let d = self.motion_poses[k - 1].between(&self.motion_poses[k]);
+        self.motion_poses[k - 1] * Pose2::new(a * d.x, a * d.y, a * d.theta)
+    }
+
+    /// Kept scans not yet processed by either instance.
+    fn backlog(&self) -> usize {
+        let causal = self.causal.as_ref().map(|c| self.kept.len() as isize - c.next).unwrap_or(0);
+        let acausal = self.acausal.as_ref().map(|c| c.next + 1).unwrap_or(0);
+        (causal.max(0) + acausal.max(0)) as usize
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Event {
+    Detection { robot: usize, encounter: usize },
+    Scan { robot: usize, index: usize },
+}
+
+/// One filter update, for the bounded-time benchmark.
+#[derive(Clone, Copy, Debug)]
+pub struct UpdateTiming {
+    pub secs: f64,
+    /// Kept scans of joined robots waiting in causal and acausal queues.
+    pub backlog: usize,
+}
+
+/// A robot's state for reports.
+#[derive(Clone, Debug)]
+pub struct RobotReport {
+    pub name: String,
+    pub scans: usize,
+    pub scans_read: usize,
+    pub kept: usize,
+    pub join: Option<JoinInfo>,
+    /// Scan index range [first, last] that entered the map (on the best particle).
+    pub in_map: Option<(usize, usize)>,
+    /// Scans that entered the filter (causal and acausal updates), best particle.
+    pub updates: usize,
+    pub first_stamp: f64,
+    pub last_stamp: f64,
+}
+
+pub struct TeamMapper {
+    config: Config,
+    spec: TeamSpec,
+    robots: Vec<Robot>,
+    encounters: Vec<Encounter>,
+    events: Vec<Event>,
+    next_event: usize,
+    draining: bool,
+    finished: bool,
+    filter: ParticleFilter,
+    /// Known mode: world (team.toml frame) to map frame, fixed by the origin's start.
+    map_from_world: Option<Pose2>,
+    timings: Vec<UpdateTiming>,
+    /// Joins waiting for the observed robot's scans around their encounter.
+    deferred: Vec<(usize, InstanceKind, usize)>,
+    pub warnings: Vec<String>,
+}
+
+/// Stream keys for join noise, far from the filter's step counter.
+const JOIN_KEY: u64 = 0x4A4F_494E_0000_0000;
+
+impl TeamMapper {
+    pub fn new(data: Vec<TeamRobotData>, spec: TeamSpec, config: Config) -> Result<Self, TeamError> {
+        config.validate("config")?;
+        if data.is_empty() {
+            return Err(TeamError::NoRobots);
+        }
+        let names: Vec<String> = data.iter().map(|d| d.name.clone()).collect();
+        for (i, n) in names.iter().enumerate() {
+            if names[..i].contains(n) {
+                return Err(TeamError::DuplicateRobot(n.clone()));
+            }
+        }
+        if !names.contains(&spec.origin) {
+            return Err(TeamError::UnknownOrigin(spec.origin.clone(), names.join(", ")));
+        }
+        if let Some(d) = data.iter().find(|d| d.records.is_empty()) {
+            return Err(TeamError::NoScans(d.name.clone()));
+        }
+        if config.team.mode == TeamMode::Known {
+            let missing: Vec<&str> =
+                names.iter().filter(|n| !spec.initial_poses.contains_key(*n)).map(|n| n.as_str()).collect();
+            if !missing.is_empty() {
+                return Err(TeamError::MissingInitialPoses(missing.join(", ")));
+            }
+        }
+        let mut warnings = Vec::new();
+        let mut encounters = Vec::new();
+        let mut events: Vec<(f64, u8, usize, usize, Event)> = Vec::new();
+        let mut robots = Vec::with_capacity(data.len());
+        for (r, d) in data.into_iter().enumerate() {
+            for (i, rec) in d.records.iter().enumerate() {
+                events.push((rec.stamp_secs, 1, r, i, Event::Scan { robot: r, index: i }));
+            }
+            for seen in &d.detections {
+                let observed = names.iter().position(|n| *n == seen.observed);
+                let e = encounters.len();
+                let mut note = None;
+                if observed.is_none() {
+                    note = Some(format!("{}: line {}: ROBOTSEEN names {:?}, which is not a robot of the team", d.source, seen.line, seen.observed));
+                } else if observed == Some(r) {
+                    note = Some(format!("{}: line {}: ROBOTSEEN names the observer itself", d.source, seen.line));
+                }
+                if let Some(n) = &note {
+                    warnings.push(n.clone());
+                } else {
+                    events.push((seen.stamp_secs, 0, r, e, Event::Detection { robot: r, encounter: e }));
+                }
+                encounters.push(Encounter {
+                    stamp_secs: seen.stamp_secs,
+                    observer: r,
+                    observed: observed.filter(|&q| q != r),
+                    observed_name: seen.observed.clone(),
+                    pose: seen.observed_in_observer,
+                    line: seen.line,
+                    instance: None,
+                    outcome: Outcome::Unused,
+                    note,
+                });
+            }
+            let front_end = match config.input.motion {
+                MotionSource::Lodometry => Some(Lodometry::new(config.lodometry.clone())),
+                MotionSource::Odometry => None,
+            };
+            robots.push(Robot {
+                name: d.name,
+                has_odometry: odometry_moves(&d.records),
+                stamps: Vec::with_capacity(d.records.len()),
+                motion_poses: Vec::with_capacity(d.records.len()),
+                records: d.records,
+                front_end,
+                kept: Vec::new(),
+                attached: Vec::new(),
+                pending: VecDeque::new(),
+                join: None,
+                causal: None,
+                acausal: None,
+            });
+        }
+        // Time order; at one stamp, detections before scans (so a detection is
+        // attached to the scan taken with it), then robot and file order.
+        events.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)).then(a.3.cmp(&b.3)));
+        let filter = ParticleFilter::new(&config);
+        Ok(TeamMapper {
+            events: events.into_iter().map(|e| e.4).collect(),
+            config,
+            spec,
+            robots,
+            encounters,
+            next_event: 0,
+            draining: false,
+            finished: false,
+            filter,
+            map_from_world: None,
+            timings: Vec::new(),
+            deferred: Vec::new(),
+            warnings,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub fn spec(&self) -> &TeamSpec {
+        &self.spec
+    }
+
+    pub fn done(&self) -> bool {
+        self.finished
+    }
+
+    /// Events (scans and detections) in all.
+    pub fn event_count(&self) -> usize {
+        self.events.len()
+    }
+
+    pub fn events_read(&self) -> usize {
+        self.next_event
+    }
+
+    /// Processes up to `max_work` events (or, once the data has ended, drain cycles);
+    /// returns how many events were read.
+    pub fn step(&mut self, max_work: usize) -> usize {
+        let start = self.next_event;
+        for _ in 0..max_work {
+            if self.next_event < self.events.len() {
+                let event = self.events[self.next_event];
+                self.next_event += 1;
+                match event {
+                    Event::Detection { robot, encounter } => self.robots[robot].pending.push_back(encounter),
+                    Event::Scan { robot, index } => self.on_scan(robot, index),
+                }
+            } else if !self.finished {
+                if !self.draining {
+                    self.end_of_data();
+                    self.draining = true;
+                }
+                // One cycle: every joined robot one causal and one acausal update.
+                let mut progress = false;
+                for r in 0..self.robots.len() {
+                    progress |= self.causal_step(r);
+                    progress |= self.acausal_step(r);
+                }
+                if !progress {
+                    self.finished = true;
+                }
+            } else {
+                break;
+            }
+        }
+        self.next_event - start
+    }
+
+    /// One scan arrives: front end, decimation, queue, and (when its robot is in the
+    /// map) one causal and one acausal update of that robot.
+    fn on_scan(&mut self, r: usize, i: usize) {
+        let sensor = &self.config.sensor;
+        let robot = &mut self.robots[r];
+        let record = &robot.records[i];
+        let pose = match &mut robot.front_end {
+            Some(front_end) => {
+                let scan = record.prepare(sensor);
+                front_end.push(record.stamp_secs, robot.has_odometry.then_some(record.odom), &scan)
+            }
+            None => record.odom,
+        };
+        robot.stamps.push(record.stamp_secs);
+        robot.motion_poses.push(pose);
+        if let Some(&last) = robot.kept.last() {
+            let d = &self.config.decimation;
+            let increment = robot.motion_poses[last].between(&pose);
+            let moved = increment.translation_norm() >= d.min_distance_m || increment.theta.abs() >= d.min_rotation_rad;
+            let wait = self.config.team.stationary_update_s;
+            let stood = wait > 0.0 && record.stamp_secs - robot.stamps[last] >= wait;
+            if !moved && !stood {
+                return;
+            }
+        }
+        let p = robot.kept.len();
+        robot.kept.push(i);
+        let mut here = Vec::new();
+        while let Some(&e) = robot.pending.front() {
+            if self.encounters[e].stamp_secs > record.stamp_secs {
+                break;
+            }
+            here.push(e);
+            robot.pending.pop_front();
+        }
+        robot.attached.push(here);
+        if !self.deferred.is_empty() {
+            self.retry_deferred(false);
+        }
+        let robot = &self.robots[r];
+
+        if robot.join.is_none() {
+            match self.config.team.mode {
+                TeamMode::Known => self.join_known(r, p),
+                TeamMode::Join | TeamMode::Virtual if robot.name == self.spec.origin => self.join_origin(r, p),
+                _ => {}
+            }
+        }
+        if self.robots[r].join.is_some() {
+            self.causal_step(r);
+            self.acausal_step(r);
+        }
+    }
+
+    fn join_origin(&mut self, r: usize, p: usize) {
+        let pose = self.robots[r].kept_pose(p);
+        let instance = self.filter.add_instance(|_, _| pose);
+        let robot = &mut self.robots[r];
+        robot.causal = Some(Cursor { instance, next: p as isize, at: None });
+        robot.join = Some(JoinInfo { stamp_secs: robot.kept_stamp(p), via: Via::Origin });
+    }
+
+    /// Known mode: a robot enters at its first kept scan, at its team.toml pose moved
+    /// into the map frame that the origin's first pose fixes.
+    fn join_known(&mut self, r: usize, p: usize) {
+        let world_pose = |name: &str| self.spec.initial_poses.get(name).copied().unwrap_or(Pose2::IDENTITY);
+        let map_from_world = match self.map_from_world {
+            Some(t) => t,
+            None => {
+                // The origin's first scan may come later than this robot's: its motion
+                // pose at its first scan is only known once read, so the map frame is
+                // the origin's start as team.toml gives it, i.e. the origin's first
+                // motion pose is taken as identity there.
+                let origin = self.robots.iter().find(|x| x.name == self.spec.origin);
+                let origin_start = origin.and_then(|o| o.motion_poses.first().copied()).unwrap_or(Pose2::IDENTITY);
+                let t = origin_start * world_pose(&self.spec.origin).inverse();
+                self.map_from_world = Some(t);
+                t
+            }
+        };
+        let robot = &self.robots[r];
+        // The pose at the first scan, moved on to kept position p (p is 0 here).
+        let first = map_from_world * world_pose(&robot.name);
+        let pose = first * robot.motion_poses[0].between(&robot.kept_pose(p));
+        let instance = self.filter.add_instance(|_, _| pose);
+        let robot = &mut self.robots[r];
+        robot.causal = Some(Cursor { instance, next: p as isize, at: None });
+        let via = if robot.name == self.spec.origin { Via::Origin } else { Via::Known };
+        robot.join = Some(JoinInfo { stamp_secs: robot.kept_stamp(p), via });
+    }
+
+    /// The other robots' instances that are at about time `stamp`.
+    fn teammates(&self, r: usize, stamp: f64) -> Teammates {
+        let tol = self.config.team.teammate_time_s;
+        let mut instances = Vec::new();
+        for (q, other) in self.robots.iter().enumerate() {
+            if q == r {
+                continue;
+            }
+            for c in [&other.causal, &other.acausal].into_iter().flatten() {
+                if let Some(at) = c.at {
+                    if (other.kept_stamp(at) - stamp).abs() <= tol {
+                        instances.push(c.instance);
+                    }
+                }
+            }
+        }
+        Teammates { instances, radius_m: self.spec.robot_radius_m + self.config.team.teammate_margin_m }
+    }
+
+    fn backlog(&self) -> usize {
+        self.robots.iter().map(|r| r.backlog()).sum()
+    }
+
+    /// The causal instance of robot r takes its next queued scan, if any.
+    fn causal_step(&mut self, r: usize) -> bool {
+        let robot = &self.robots[r];
+        let Some(c) = &robot.causal else { return false };
+        let p = c.next;
+        if p < 0 || p as usize >= robot.kept.len() {
+            return false;
+        }
+        let p = p as usize;
+        let motion = match c.at {
+            None => Motion::Stay,
+            Some(prev) => Motion::Forward(robot.kept_pose(prev).between(&robot.kept_pose(p))),
+        };
+        let instance = c.instance;
+        self.update(r, instance, p, motion);
+        if let Some(c) = self.robots[r].causal.as_mut() {
+            c.next = p as isize + 1;
+            c.at = Some(p);
+        }
+        self.fire(r, InstanceKind::Causal, p);
+        true
+    }
+
+    /// The acausal instance of robot r takes its next scan back in time, if any.
+    fn acausal_step(&mut self, r: usize) -> bool {
+        let robot = &self.robots[r];
+        let Some(c) = &robot.acausal else { return false };
+        if c.next < 0 {
+            return false;
+        }
+        let p = c.next as usize;
+        let later = c.at.unwrap_or(p + 1);
+        // Ā on the increment that led from scan p to the later scan the instance is at.
+        let motion = Motion::Reverse(robot.kept_pose(p).between(&robot.kept_pose(later)));
+        let instance = c.instance;
+        self.update(r, instance, p, motion);
+        if let Some(c) = self.robots[r].acausal.as_mut() {
+            c.next = p as isize - 1;
+            c.at = Some(p);
+        }
+        self.fire(r, InstanceKind::Acausal, p);
+        true
+    }
+
+    fn update(&mut self, r: usize, instance: usize, p: usize, motion: Motion) {
+        let t0 = Instant::now();
+        let backlog = self.backlog();
+        let robot = &self.robots[r];
+        let i = robot.kept[p];
+        let scan = robot.records[i].prepare(&self.config.sensor);
+        let teammates = self.teammates(r, robot.stamps[i]);
+        self.filter.update_among(instance, motion, &scan, i as u32, &teammates);
+        self.timings.push(UpdateTiming { secs: t0.elapsed().as_secs_f64(), backlog });
+    }
+
+    /// The encounters attached to kept position p of robot r, reached by its `kind`
+    /// instance.
+    fn fire(&mut self, r: usize, kind: InstanceKind, p: usize) {
+        let attached = std::mem::take(&mut self.robots[r].attached[p]);
+        for &e in &attached {
+            self.fire_one(r, kind, e);
+        }
+        self.robots[r].attached[p] = attached;
+    }
+
+    fn fire_one(&mut self, r: usize, kind: InstanceKind, e: usize) {
+        let enc = &mut self.encounters[e];
+        if enc.instance.is_some() {
+            return; // fired already
+        }
+        enc.instance = Some(kind);
+        let Some(q) = enc.observed else { return };
+        if self.robots[q].join.is_some() {
+            enc.outcome = Outcome::Ignored;
+            return;
+        }
+        if self.config.team.mode == TeamMode::Known {
+            enc.outcome = Outcome::Ignored;
+            enc.note = Some(format!("known mode: {} enters at its first scan", self.robots[q].name));
+            return;
+        }
+        if !self.try_join(r, kind, e, false) {
+            self.deferred.push((r, kind, e));
+        }
+    }
+
+    /// Retries the joins that waited for the observed robot's scans around their
+    /// encounter (the observed robot's data at that time had not arrived yet).
+    fn retry_deferred(&mut self, final_try: bool) {
+        let waiting = std::mem::take(&mut self.deferred);
+        for (r, kind, e) in waiting {
+            let q = self.encounters[e].observed;
+            if q.is_some_and(|q| self.robots[q].join.is_some()) {
+                self.encounters[e].outcome = Outcome::Ignored;
+            } else if !self.try_join(r, kind, e, final_try) {
+                self.deferred.push((r, kind, e));
+            }
+        }
+    }
+
+    /// Joins the robot that encounter e observed, from the observer's `kind`
+    /// instance; false when the observed robot's scans around the encounter have not
+    /// all arrived yet (and `final_try` is not set).
+    fn try_join(&mut self, r: usize, kind: InstanceKind, e: usize, final_try: bool) -> bool {
+        let enc = &self.encounters[e];
+        let Some(q) = enc.observed else { return true };
+        let (t, measured) = (enc.stamp_secs, enc.pose);
+        let tolerance = self.config.team.join_time_s;
+        let observed = &self.robots[q];
+        let later_scan_read = observed.kept.last().is_some_and(|&i| observed.stamps[i] >= t)
+            || observed.stamps.last().is_some_and(|&s| s > t + tolerance)
+            || observed.stamps.len() == observed.records.len();
+        if !later_scan_read && !final_try {
+            return false;
+        }
+        // The observed robot's kept scan nearest the encounter.
+        let k = observed.kept.partition_point(|&i| observed.stamps[i] < t);
+        let candidates = [k.checked_sub(1), (k < observed.kept.len()).then_some(k)];
+        let Some(k) = candidates
+            .into_iter()
+            .flatten()
+            .min_by(|&a, &b| (observed.kept_stamp(a) - t).abs().total_cmp(&(observed.kept_stamp(b) - t).abs()))
+            .filter(|&k| (observed.kept_stamp(k) - t).abs() <= tolerance)
+        else {
+            let note = format!("{} has no scan within {tolerance} s of this encounter ([team] join_time_s)", observed.name);
+            self.warnings.push(format!("{}: encounter at {t:.3} s: {note}", self.robots[r].name));
+            self.encounters[e].note = Some(note);
+            return true;
+        };
+        // Observer at the encounter time, then the observed robot at its scan k, each
+        // moved along its own motion source from the scan its instance is at.
+        let observer = &self.robots[r];
+        let cursor = match kind {
+            InstanceKind::Causal => observer.causal.as_ref(),
+            InstanceKind::Acausal => observer.acausal.as_ref(),
+        };
+        let Some((observer_instance, Some(at))) = cursor.map(|c| (c.instance, c.at)) else { return true };
+        let observer_to_t = observer.kept_pose(at).between(&observer.motion_at(t));
+        let t_to_observed_scan = observed.motion_at(t).between(&observed.kept_pose(k));
+        let (sxy, sth) = (self.spec.detector_sigma_xy_m, self.spec.detector_sigma_theta_rad);
+        let seed = self.filter.seed();
+        let poses: Vec<Pose2> = self
+            .filter
+            .particles
+            .iter()
+            .enumerate()
+            .map(|(i, part)| {
+                let mut rng = stream(seed, JOIN_KEY ^ mix64(e as u64), i as u64);
+                let mut n = || -> f64 { rng.sample(StandardNormal) };
+                let noisy = Pose2::new(measured.x + sxy * n(), measured.y + sxy * n(), measured.theta + sth * n());
+                part.instances[observer_instance].pose * observer_to_t * noisy * t_to_observed_scan
+            })
+            .collect();
+        let causal = self.filter.add_instance(|i, _| poses[i]);
+        let acausal = (self.config.team.mode == TeamMode::Virtual).then(|| self.filter.add_instance(|i, _| poses[i]));
+        let robot = &mut self.robots[q];
+        robot.causal = Some(Cursor { instance: causal, next: k as isize, at: None });
+        // The acausal instance starts at scan k too; its first step goes to k - 1.
+        robot.acausal = acausal.map(|instance| Cursor { instance, next: k as isize - 1, at: Some(k) });
+        robot.join = Some(JoinInfo { stamp_secs: t, via: Via::Encounter { observer: r, instance: kind, encounter: e } });
+        self.encounters[e].outcome = Outcome::Joined;
+        true
+    }
+
+    /// The data has ended: encounters after a robot's last kept scan are attached to
+    /// it (and fire at once if its causal instance is already there).
+    fn end_of_data(&mut self) {
+        for r in 0..self.robots.len() {
+            let robot = &mut self.robots[r];
+            let Some(last) = robot.kept.len().checked_sub(1) else { continue };
+            let rest: Vec<usize> = robot.pending.drain(..).collect();
+            let passed = robot.causal.as_ref().is_some_and(|c| c.next as usize > last);
+            robot.attached[last].extend(rest.iter().copied());
+            if passed {
+                for e in rest {
+                    self.fire_one(r, InstanceKind::Causal, e);
+                }
+            }
+        }
+        self.retry_deferred(true);
+    }
+
+    // ---- Results ---------------------------------------------------------------
+
+    pub fn robot_names(&self) -> Vec<String> {
+        self.robots.iter().map(|r| r.name.clone()).collect()
+    }
+
+    pub fn encounters(&self) -> &[Encounter] {
+        &self.encounters
+    }
+
+    pub fn timings(&self) -> &[UpdateTiming] {
+        &self.timings
+    }
+
+    pub fn filter(&self) -> &ParticleFilter {
+        &self.filter
+    }
+
+    pub fn best_map(&self) -> &TiledGrid {
+        &self.filter.best().map
+    }
+
+    pub fn grid_memory(&self) -> GridMemory {
+        self.filter.grid_memory()
+    }
+
+    /// The best particle's path of robot r's causal and acausal instances (scan index,
+    /// pose), each in the order the instance drove it.
+    pub fn instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
+        let best = self.filter.best();
+        let robot = &self.robots[r];
+        let path = |c: &Option<Cursor>| {
+            c.as_ref().and_then(|c| best.instances.get(c.instance)).map(|i| PathNode::path(&i.path)).unwrap_or_default()
+        };
+        (path(&robot.causal), path(&robot.acausal))
+    }
+
+    /// Robot r's pose at every scan that entered the map, best particle: (scan index,
+    /// stamp, pose). That is the span from the earliest to the latest scan its
+    /// instances processed, and on to the last scan read once the causal instance has
+    /// taken the last kept one (the scans after it were skipped by decimation); the
+    /// skipped scans are chained by the motion source.
+    pub fn trajectory(&self, r: usize) -> Vec<(usize, f64, Pose2)> {
+        let (causal, acausal) = self.instance_paths(r);
+        let mut path: Vec<(u32, Pose2)> = acausal.into_iter().chain(causal).collect();
+        path.sort_by_key(|x| x.0);
+        path.dedup_by_key(|x| x.0);
+        let robot = &self.robots[r];
+        let Some((first, last)) = self.span(r, &path) else { return Vec::new() };
+        let poses = chain_by_motion(&robot.motion_poses, &path);
+        (first..=last).map(|i| (i, robot.stamps[i], poses[i])).collect()
+    }
+
+    /// Scan index range [first, last] of robot r that entered the map (see
+    /// `trajectory`), given its processed path sorted by scan index.
+    fn span(&self, r: usize, path: &[(u32, Pose2)]) -> Option<(usize, usize)> {
+        let robot = &self.robots[r];
+        let (first, last) = (path.first()?.0 as usize, path.last()?.0 as usize);
+        let caught_up = robot.causal.as_ref().is_some_and(|c| c.next as usize >= robot.kept.len());
+        let last = if caught_up { robot.stamps.len() - 1 } else { last };
+        Some((first, last.max(first)))
+    }
+
+    pub fn reports(&self) -> Vec<RobotReport> {
+        (0..self.robots.len())
+            .map(|r| {
+                let robot = &self.robots[r];
+                let (causal, acausal) = self.instance_paths(r);
+                let mut path: Vec<(u32, Pose2)> = causal.iter().chain(&acausal).copied().collect();
+                path.sort_by_key(|x| x.0);
+                let in_map = self.span(r, &path);
+                RobotReport {
+                    name: robot.name.clone(),
+                    scans: robot.records.len(),
+                    scans_read: robot.stamps.len(),
+                    kept: robot.kept.len(),
+                    join: robot.join.clone(),
+                    in_map,
+                    updates: causal.len() + acausal.len(),
+                    first_stamp: robot.records.first().map(|x| x.stamp_secs).unwrap_or(0.0),
+                    last_stamp: robot.records.last().map(|x| x.stamp_secs).unwrap_or(0.0),
+                }
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,283 @@
+//! The team filter on small teams written here: robots driven along a corridor with
+//! pillars, scans from a ray caster, ROBOTSEEN detections placed by hand. The
+//! scenario is the paper's Fig. 8: robot b sees robot c early (t = 2 s), long before
+//! robot a (the origin) sees b (t = 23 s); c never meets a, so c can join only
+//! through b's acausal instance.
+#![allow(clippy::unwrap_used)] // a panic is how a test fails
+
+use fleetslam::config::{Config, TeamMode};
+use fleetslam::geometry::normalize_angle;
+use fleetslam::io::carmen::{LaserScan, RobotSeen};
+use fleetslam::slam::ScanRecord;
+use fleetslam::team::{InstanceKind, Outcome, TeamMapper, TeamRobotData, TeamSpec, Via};
+use fleetslam::Pose2;
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+type Segment = ((f64, f64), (f64, f64));
+
+const MAX_RANGE_M: f64 = 30.0;
+const BEAMS: usize = 361;
+const RATE_HZ: f64 = 5.0;
+const DURATION_S: f64 = 30.0;
+
+/// A corridor 2.4 m wide, 48 m long, with pillars at irregular places on both sides.
+fn corridor() -> Vec<Segment> {
+    let length_m = 46.0;
+    let mut walls = vec![((-2.0, -1.2), (length_m, -1.2)), ((-2.0, 1.2), (length_m, 1.2)), ((-2.0, -1.2), (-2.0, 1.2)), ((length_m, -1.2), (length_m, 1.2))];
+    let mut x = 0.0;
+    let mut k = 0u32;
+    while x < length_m - 1.0 {
+        let side: f64 = if k & 1 == 0 { -1.2 } else { 1.2 };
+        let depth = 0.2 + 0.1 * f64::from(k % 3);
+        let inner = side - depth * side.signum();
+        let width = 0.3 + 0.1 * f64::from(k % 4);
+        walls.push(((x, side), (x, inner)));
+        walls.push(((x, inner), (x + width, inner)));
+        walls.push(((x + width, inner), (x + width, side)));
+        x += 1.3 + 0.7 * f64::from((k * 7) % 5) / 4.0;
+        k += 1;
+    }
+    walls
+}
+
+fn cast(walls: &[Segment], world_from_robot: &Pose2) -> Vec<f32> {
+    (0..BEAMS)
+        .map(|i| {
+            let a = world_from_robot.theta - PI + i as f64 * 2.0 * PI / BEAMS as f64;
+            let (dx, dy) = (a.cos(), a.sin());
+            let (ox, oy) = (world_from_robot.x, world_from_robot.y);
+            let mut best = MAX_RANGE_M;
+            for &((px, py), (qx, qy)) in walls {
+                let (ex, ey) = (qx - px, qy - py);
+                let denom = dx * ey - dy * ex;
+                if denom.abs() < 1e-12 {
+                    continue;
+                }
+                let t = ((px - ox) * ey - (py - oy) * ex) / denom;
+                let u = ((px - ox) * dy - (py - oy) * dx) / denom;
+                if t > 1e-6 && (0.0..=1.0).contains(&u) && t < best {
+                    best = t;
+                }
+            }
+            best as f32
+        })
+        .collect()
+}
+
+/// True poses of the three robots at time t.
+fn truth(robot: &str, t: f64) -> Pose2 {
+    match robot {
+        // a drives +x, stops where it meets b.
+        "a" => Pose2::new(0.5 * t.min(23.0), 0.1, 0.0),
+        // b drives -x towards a, stops there.
+        "b" => Pose2::new(25.0 - 0.5 * t.min(23.0), -0.1, PI),
+        // c drives +x away from both, from behind b.
+        _ => Pose2::new(28.0 + 0.5 * t, 0.0, 0.0),
+    }
+}
+
+/// Odometry with a systematic error: 3 % scale on distance, starting at the origin.
+fn robot_data(name: &str, walls: &[Segment], detections: Vec<RobotSeen>) -> TeamRobotData {
+    let n = (DURATION_S * RATE_HZ) as usize;
+    let start = truth(name, 0.0);
+    let mut odom = Pose2::IDENTITY;
+    let mut prev = start;
+    let records = (0..n)
+        .map(|k| {
+            let t = 100.0 + k as f64 / RATE_HZ;
+            let pose = truth(name, t - 100.0);
+            let d = prev.between(&pose);
+            odom = odom * Pose2::new(1.03 * d.x, 1.03 * d.y, d.theta);
+            prev = pose;
+            ScanRecord {
+                stamp_secs: t,
+                odom,
+                scan: LaserScan {
+                    stamp_secs: t,
+                    line: k + 1,
+                    laser_id: 1,
+                    angle_min_rad: -PI,
+                    angle_increment_rad: 2.0 * PI / BEAMS as f64,
+                    max_range_m: MAX_RANGE_M,
+                    ranges_m: cast(walls, &pose),
+                    robot_from_laser: Pose2::IDENTITY,
+                    odom: Some(odom),
+                },
+            }
+        })
+        .collect();
+    TeamRobotData { name: name.into(), source: format!("{name}.clf"), records, detections }
+}
+
+fn seen(observer: &str, observed: &str, t: f64) -> RobotSeen {
+    let rel = truth(observer, t).between(&truth(observed, t));
+    RobotSeen { stamp_secs: 100.0 + t, line: 1, observed: observed.into(), observed_in_observer: rel }
+}
+
+fn spec() -> TeamSpec {
+    let mut initial_poses = BTreeMap::new();
+    for r in ["a", "b", "c"] {
+        initial_poses.insert(r.to_string(), truth(r, 0.0));
+    }
+    TeamSpec { origin: "a".into(), robot_radius_m: 0.2, detector_sigma_xy_m: 0.02, detector_sigma_theta_rad: 0.01, initial_poses }
+}
+
+fn team() -> Vec<TeamRobotData> {
+    let walls = corridor();
+    vec![
+        robot_data("a", &walls, vec![seen("a", "b", 23.0), seen("a", "b", 25.0)]),
+        robot_data("b", &walls, vec![seen("b", "c", 2.0)]),
+        robot_data("c", &walls, vec![]),
+    ]
+}
+
+fn run(mode: TeamMode, data: Vec<TeamRobotData>) -> TeamMapper {
+    let mut config = Config::default();
+    config.filter.particles = 20;
+    config.team.mode = mode;
+    let mut mapper = TeamMapper::new(data, spec(), config).unwrap();
+    while !mapper.done() {
+        mapper.step(50);
+    }
+    mapper
+}
+
+/// Largest position error of robot r's trajectory against the truth (the map frame
+/// is a's first pose, which is the world frame here).
+fn worst_error(mapper: &TeamMapper, r: usize, name: &str) -> f64 {
+    let traj = mapper.trajectory(r);
+    assert!(!traj.is_empty(), "{name} has no trajectory");
+    traj.iter()
+        .map(|&(_, stamp, pose)| {
+            let want = truth(name, stamp - 100.0);
+            let heading = normalize_angle(pose.theta - want.theta).abs();
+            assert!(heading < 0.1, "{name} at {stamp}: heading off by {heading}");
+            (pose.x - want.x).hypot(pose.y - want.y)
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn virtual_mode_joins_c_through_bs_acausal_instance_and_maps_every_scan() {
+    let mapper = run(TeamMode::Virtual, team());
+    let reports = mapper.reports();
+    let n = (DURATION_S * RATE_HZ) as usize;
+    for (r, report) in reports.iter().enumerate() {
+        let join = report.join.as_ref().unwrap_or_else(|| panic!("{} did not join", report.name));
+        assert_eq!(report.in_map, Some((0, n - 1)), "{}: every scan in the map", report.name);
+        assert_eq!(mapper.trajectory(r).len(), n);
+        match (report.name.as_str(), &join.via) {
+            ("a", Via::Origin) => {}
+            ("b", Via::Encounter { observer: 0, instance: InstanceKind::Causal, .. }) => {}
+            ("c", Via::Encounter { observer: 1, instance: InstanceKind::Acausal, .. }) => {}
+            (name, via) => panic!("{name} joined via {via:?}"),
+        }
+    }
+    let outcomes: Vec<Outcome> = mapper.encounters().iter().map(|e| e.outcome).collect();
+    // a sees b twice: the first joins b, the second is recorded and ignored.
+    assert_eq!(outcomes, vec![Outcome::Joined, Outcome::Ignored, Outcome::Joined]);
+    for (r, name) in ["a", "b", "c"].iter().enumerate() {
+        let worst = worst_error(&mapper, r, name);
+        assert!(worst < 0.35, "{name}: worst position error {worst:.3} m");
+    }
+}
+
+#[test]
+fn join_mode_drops_the_data_before_each_join() {
+    let mapper = run(TeamMode::Join, team());
+    let reports = mapper.reports();
+    let n = (DURATION_S * RATE_HZ) as usize;
+    assert_eq!(reports[0].in_map, Some((0, n - 1)));
+    // b enters at its kept scan nearest t = 23 s (decimation keeps one per 0.1 m).
+    let (first, last) = reports[1].in_map.unwrap();
+    assert!(first.abs_diff((23.0 * RATE_HZ) as usize) <= 1 && last == n - 1, "b in map {first}..{last}");
+    // c was seen only by b before b joined: it never enters the map.
+    assert!(reports[2].join.is_none() && reports[2].in_map.is_none());
+    assert_eq!(mapper.encounters()[2].outcome, Outcome::Unused);
+    assert!(worst_error(&mapper, 1, "b") < 0.35);
+}
+
+#[test]
+fn known_mode_starts_every_robot_at_its_given_pose() {
+    let mapper = run(TeamMode::Known, team());
+    let n = (DURATION_S * RATE_HZ) as usize;
+    for (r, (report, name)) in mapper.reports().iter().zip(["a", "b", "c"]).enumerate() {
+        assert_eq!(report.in_map, Some((0, n - 1)), "{name}");
+        assert!(worst_error(&mapper, r, name) < 0.35, "{name}");
+    }
+    assert!(mapper.encounters().iter().all(|e| e.outcome == Outcome::Ignored));
+}
+
+#[test]
+fn each_arrival_costs_at_most_one_causal_and_one_acausal_update() {
+    let mut config = Config::default();
+    config.filter.particles = 5;
+    let mut mapper = TeamMapper::new(team(), spec(), config).unwrap();
+    let mut before = 0;
+    while mapper.events_read() < mapper.event_count() {
+        mapper.step(1);
+        let now = mapper.timings().len();
+        assert!(now - before <= 2, "{} updates for one arrival", now - before);
+        before = now;
+    }
+    // The backlog drains afterwards, at the same pace (one cycle per step).
+    while !mapper.done() {
+        mapper.step(1);
+        let now = mapper.timings().len();
+        assert!(now - before <= 2 * 3);
+        before = now;
+    }
+}
+
+#[test]
+fn an_encounter_at_the_very_first_scan_joins() {
+    let walls = corridor();
+    let data = vec![robot_data("a", &walls, vec![seen("a", "b", 0.0)]), robot_data("b", &walls, vec![])];
+    let mut s = spec();
+    s.initial_poses.clear();
+    let mut config = Config::default();
+    config.filter.particles = 10;
+    let mut mapper = TeamMapper::new(data, s, config).unwrap();
+    while !mapper.done() {
+        mapper.step(100);
+    }
+    let b = &mapper.reports()[1];
+    assert!(b.join.is_some());
+    assert_eq!(b.in_map, Some((0, (DURATION_S * RATE_HZ) as usize - 1)));
+}
+
+#[test]
+fn bad_teams_are_refused_or_reported() {
+    let walls = corridor();
+    // An unknown robot in a ROBOTSEEN: recorded with a note, never used.
+    let data = vec![robot_data("a", &walls, vec![seen("a", "zed", 3.0)])];
+    let mut config = Config::default();
+    config.filter.particles = 5;
+    let mut mapper = TeamMapper::new(data, spec(), config.clone()).unwrap();
+    while !mapper.done() {
+        mapper.step(100);
+    }
+    assert!(mapper.warnings.iter().any(|w| w.contains("zed") && w.contains("a.clf")), "{:?}", mapper.warnings);
+    assert_eq!(mapper.encounters()[0].outcome, Outcome::Unused);
+    // An origin that is not in the team.
+    let mut s = spec();
+    s.origin = "nobody".into();
+    let e = TeamMapper::new(vec![robot_data("a", &walls, vec![])], s, config.clone()).err().unwrap().to_string();
+    assert!(e.contains("nobody"), "{e}");
+    // Known mode without initial poses.
+    let mut s = spec();
+    s.initial_poses.remove("b");
+    config.team.mode = TeamMode::Known;
+    let e = TeamMapper::new(team(), s, config).err().unwrap().to_string();
+    assert!(e.contains("initial_poses") && e.contains('b'), "{e}");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_team_result() {
+    let a = run(TeamMode::Virtual, team());
+    let b = run(TeamMode::Virtual, team());
+    for r in 0..3 {
+        assert_eq!(format!("{:?}", a.trajectory(r)), format!("{:?}", b.trajectory(r)));
+    }
+}
