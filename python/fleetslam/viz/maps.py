@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -79,13 +79,50 @@ def plot_map(
     paths: Sequence[MapPath] = (),
     title: Optional[str] = None,
     dpi: int = 150,
+    rgb: Optional[np.ndarray] = None,
 ) -> Path:
     """Draw the grid ``prob[iy, ix]`` (project convention) and ``paths`` to a PNG.
 
     The view is cropped to the known cells and the paths plus a margin of
     ``MARGIN_M``; named paths get a legend; each path's start is marked with
-    a circle. Parent folders are created. Returns the path written.
+    a circle. ``rgb`` (``(H, W, 3)``, same cells as ``prob``) is drawn instead
+    of :func:`map_rgb` of ``prob`` when given; ``prob`` still sets the view.
+    Parent folders are created. Returns the path written.
     """
+    prob, resolution_m, origin_xy = check_grid(prob, resolution_m, origin_xy)
+    if rgb is not None:
+        rgb = np.asarray(rgb)
+        if rgb.shape != prob.shape + (3,):
+            raise ValueError(f"rgb must have shape {prob.shape + (3,)}, got {rgb.shape}")
+    path_arrays = check_paths(paths)
+    box = view_box(prob, resolution_m, origin_xy, path_arrays)
+    fig, ax = map_figure(box, title, dpi)
+    draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=fig.get_figwidth() * dpi, rgb=rgb)
+    handles = draw_paths(ax, paths, path_arrays)
+    finish_axes(ax, box, title)
+    if handles:
+        ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
+    return save_figure(fig, png_path, dpi)
+
+
+def map_figure(box: Tuple[float, float, float, float], title: Optional[str], dpi: int):
+    """A figure with one axes sized for ``box`` at real scale (the larger side
+    ``MAX_FIGURE_INCHES``); returns ``(fig, ax)``."""
+    x_lo, x_hi, y_lo, y_hi = box
+    span_x, span_y = x_hi - x_lo, y_hi - y_lo
+    scale = MAX_FIGURE_INCHES / max(span_x, span_y)
+    fig_w = max(3.5, span_x * scale + 1.2)
+    fig_h = max(3.0, span_y * scale + (1.3 if title else 1.0))
+    fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot(1, 1, 1)
+
+
+def check_grid(
+    prob: np.ndarray, resolution_m: float, origin_xy: Tuple[float, float]
+) -> Tuple[np.ndarray, float, Tuple[float, float]]:
+    """The grid as float32, the resolution as a float, the origin as floats;
+    ``ValueError`` for a grid that is not 2D or a resolution that is not positive."""
     prob = np.asarray(prob, dtype=np.float32)
     if prob.ndim != 2:
         raise ValueError(f"prob must be 2D prob[iy, ix], got shape {prob.shape}")
@@ -93,15 +130,30 @@ def plot_map(
     if not (math.isfinite(resolution_m) and resolution_m > 0):
         raise ValueError(f"resolution_m must be a positive number, got {resolution_m}")
     origin_x, origin_y = (float(v) for v in origin_xy)
-    height, width = prob.shape
-    path_arrays = []
+    return prob, resolution_m, (origin_x, origin_y)
+
+
+def check_paths(paths: Sequence[MapPath]) -> List[np.ndarray]:
+    """Each path's ``xy`` as a float array; ``ValueError`` unless ``(K, 2)``."""
+    arrays = []
     for item in paths:
         xy = np.asarray(item.xy, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ValueError(f"path {item.name!r}: xy must have shape (K, 2), got {xy.shape}")
-        path_arrays.append(xy)
+        arrays.append(xy)
+    return arrays
 
-    # View box in metres: known cells and paths, plus a margin.
+
+def view_box(
+    prob: np.ndarray,
+    resolution_m: float,
+    origin_xy: Tuple[float, float],
+    path_arrays: Sequence[np.ndarray] = (),
+) -> Tuple[float, float, float, float]:
+    """``(x_lo, x_hi, y_lo, y_hi)`` in metres: the known cells and the paths,
+    plus a margin of ``MARGIN_M`` (or 3 % of the larger span)."""
+    origin_x, origin_y = origin_xy
+    height, width = prob.shape
     x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
     box = _known_box(prob) if prob.size else None
     if box is not None:
@@ -117,41 +169,51 @@ def plot_map(
         x_lo, x_hi = origin_x, origin_x + max(width, 1) * resolution_m
         y_lo, y_hi = origin_y, origin_y + max(height, 1) * resolution_m
     margin = max(MARGIN_M, 0.03 * max(x_hi - x_lo, y_hi - y_lo))
-    x_lo, x_hi, y_lo, y_hi = x_lo - margin, x_hi + margin, y_lo - margin, y_hi + margin
+    return x_lo - margin, x_hi + margin, y_lo - margin, y_hi + margin
 
+
+def draw_grid(
+    ax,
+    prob: np.ndarray,
+    resolution_m: float,
+    origin_xy: Tuple[float, float],
+    box: Tuple[float, float, float, float],
+    pixels_across: float,
+    rgb: Optional[np.ndarray] = None,
+) -> None:
+    """Draw the cells of ``prob`` (or of ``rgb``, the same cells) in ``box``;
+    the background is the unknown colour."""
+    origin_x, origin_y = origin_xy
+    x_lo, x_hi, y_lo, y_hi = box
+    height, width = prob.shape
+    ax.set_facecolor(UNKNOWN_RGB)
     # Only the cells in view go to imshow.
     ix0 = max(0, int(math.floor((x_lo - origin_x) / resolution_m)))
     ix1 = min(width, int(math.ceil((x_hi - origin_x) / resolution_m)))
     iy0 = max(0, int(math.floor((y_lo - origin_y) / resolution_m)))
     iy1 = min(height, int(math.ceil((y_hi - origin_y) / resolution_m)))
+    if ix1 <= ix0 or iy1 <= iy0:
+        return
+    image = map_rgb(prob[iy0:iy1, ix0:ix1]) if rgb is None else rgb[iy0:iy1, ix0:ix1]
+    ax.imshow(
+        image,
+        origin="lower",
+        extent=(
+            origin_x + ix0 * resolution_m,
+            origin_x + ix1 * resolution_m,
+            origin_y + iy0 * resolution_m,
+            origin_y + iy1 * resolution_m,
+        ),
+        # Nearest keeps walls crisp; when cells are smaller than pixels,
+        # antialiasing keeps thin walls from vanishing.
+        interpolation="nearest" if image.shape[1] <= pixels_across else "antialiased",
+        zorder=0,
+    )
 
-    span_x, span_y = x_hi - x_lo, y_hi - y_lo
-    scale = MAX_FIGURE_INCHES / max(span_x, span_y)
-    fig_w = max(3.5, span_x * scale + 1.2)
-    fig_h = max(3.0, span_y * scale + (1.3 if title else 1.0))
-    fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.set_facecolor(UNKNOWN_RGB)
 
-    if ix1 > ix0 and iy1 > iy0:
-        view = prob[iy0:iy1, ix0:ix1]
-        pixels_across = fig_w * dpi
-        ax.imshow(
-            map_rgb(view),
-            origin="lower",
-            extent=(
-                origin_x + ix0 * resolution_m,
-                origin_x + ix1 * resolution_m,
-                origin_y + iy0 * resolution_m,
-                origin_y + iy1 * resolution_m,
-            ),
-            # Nearest keeps walls crisp; when cells are smaller than pixels,
-            # antialiasing keeps thin walls from vanishing.
-            interpolation="nearest" if view.shape[1] <= pixels_across else "antialiased",
-            zorder=0,
-        )
-
+def draw_paths(ax, paths: Sequence[MapPath], path_arrays: Sequence[np.ndarray]) -> list:
+    """Draw each path with its start marked; return the lines of named paths
+    (for a legend)."""
     handles = []
     for k, (item, xy) in enumerate(zip(paths, path_arrays)):
         if len(xy) == 0:
@@ -167,7 +229,12 @@ def plot_map(
         )
         if item.name:
             handles.append(line)
+    return handles
 
+
+def finish_axes(ax, box: Tuple[float, float, float, float], title: Optional[str] = None) -> None:
+    """Limits, equal aspect (real scale), labels, title and the scale bar."""
+    x_lo, x_hi, y_lo, y_hi = box
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(y_lo, y_hi)
     ax.set_aspect("equal", adjustable="box")
@@ -176,10 +243,11 @@ def plot_map(
     ax.tick_params(labelsize=8)
     if title:
         ax.set_title(title)
-    if handles:
-        ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
     _scale_bar(ax, x_lo, x_hi, y_lo, y_hi)
 
+
+def save_figure(fig: Figure, png_path: PathLike, dpi: int) -> Path:
+    """Lay out, write the PNG (parent folders created), free the figure."""
     fig.tight_layout()
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,109 @@
+"""Team figures: the team map, the encounter diagram, the robots' own maps, map vs truth."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from fleetslam.viz.team import (
+    ROBOT_COLORS,
+    plot_encounter_diagram,
+    plot_map_vs_truth,
+    plot_robot_maps,
+    plot_team_map,
+    robot_colors,
+)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_size(path):
+    blob = path.read_bytes()
+    assert blob[:8] == PNG_SIGNATURE and blob[12:16] == b"IHDR"
+    return struct.unpack(">II", blob[16:24])
+
+
+def _room(n=160):
+    prob = np.full((n, n), np.nan)
+    prob[20:140, 20:140] = 0.0
+    prob[20:23, 20:140] = prob[137:140, 20:140] = 1.0
+    prob[20:140, 20:23] = prob[20:140, 137:140] = 1.0
+    return prob
+
+
+def _circle(cx, cy, r, k=200):
+    t = np.linspace(0, 2 * np.pi, k)
+    return np.column_stack([cx + r * np.cos(t), cy + r * np.sin(t)])
+
+
+def test_robot_colors_are_fixed_by_natural_name_order():
+    colors = robot_colors(["robot10", "robot2", "robot1"])
+    assert colors == {"robot1": ROBOT_COLORS[0], "robot2": ROBOT_COLORS[1], "robot10": ROBOT_COLORS[2]}
+    assert robot_colors(["robot1", "robot2"])["robot2"] == colors["robot2"]
+
+
+def test_team_map(tmp_path):
+    paths = {
+        "robot0": [("causal", _circle(4, 4, 2))],
+        "robot1": [("acausal", _circle(4, 4, 1.5)[:100]), ("causal", _circle(4, 4, 1.5)[100:])],
+    }
+    png = plot_team_map(tmp_path / "team.png", _room(), 0.05, (0.0, 0.0), paths, title="team", dpi=80)
+    width, height = _png_size(png)
+    assert 250 <= width <= 2000 and 250 <= height <= 2000
+
+    import matplotlib.image as mpimg
+    from matplotlib.colors import to_rgb
+
+    flat = mpimg.imread(png)[:, :, :3].reshape(-1, 3)
+    for color in (ROBOT_COLORS[0], ROBOT_COLORS[1]):
+        assert (np.abs(flat - np.asarray(to_rgb(color))).max(axis=1) < 0.1).sum() > 30
+
+
+def test_team_map_refuses_an_unknown_kind(tmp_path):
+    with pytest.raises(ValueError, match="causal or acausal"):
+        plot_team_map(tmp_path / "x.png", _room(), 0.05, (0, 0), {"r": [("sideways", np.zeros((3, 2)))]})
+
+
+def test_encounter_diagram(tmp_path):
+    robots = [
+        {"name": "robot0", "first_stamp": 1000.0, "last_stamp": 1100.0, "in_map": [(1000.0, 1100.0, "causal")]},
+        {"name": "robot1", "first_stamp": 1005.0, "last_stamp": 1090.0,
+         "in_map": [(1005.0, 1040.0, "acausal"), (1040.0, 1090.0, "causal")]},
+        {"name": "robot2", "first_stamp": 1010.0, "last_stamp": 1110.0, "in_map": []},
+    ]
+    encounters = [
+        {"stamp": 1040.0, "observer": "robot0", "observed": "robot1", "outcome": "joined"},
+        {"stamp": 1050.0, "observer": "robot2", "observed": "robot1", "outcome": "unused"},
+        {"stamp": 1060.0, "observer": "robot1", "observed": "robot0", "outcome": "ignored"},
+    ]
+    png = plot_encounter_diagram(tmp_path / "enc.png", robots, encounters, title="encounters", dpi=80)
+    width, height = _png_size(png)
+    assert 500 <= width <= 1500 and 150 <= height <= 800
+
+
+def test_encounter_diagram_refuses_an_unknown_robot(tmp_path):
+    robots = [{"name": "a", "first_stamp": 0.0, "last_stamp": 1.0, "in_map": []}]
+    with pytest.raises(ValueError, match="'b'"):
+        plot_encounter_diagram(tmp_path / "x.png", robots,
+                               [{"stamp": 0.5, "observer": "a", "observed": "b", "outcome": "joined"}])
+
+
+def test_robot_maps_side_by_side(tmp_path):
+    maps = [
+        ("robot0", _room(), 0.05, (0.0, 0.0), _circle(4, 4, 2)),
+        ("robot1", _room(100), 0.05, (10.0, 0.0), _circle(12, 3, 1)),
+        ("robot2", _room(), 0.1, (-5.0, -5.0), _circle(3, 3, 3)),
+    ]
+    png = plot_robot_maps(tmp_path / "robots.png", maps, title="own maps", dpi=60)
+    width, height = _png_size(png)
+    assert width > height > 150 and width <= 2000
+
+
+def test_map_vs_truth(tmp_path):
+    truth = _room()
+    estimate = np.zeros(truth.shape, dtype=bool)
+    estimate[22:25, 20:140] = True
+    png = plot_map_vs_truth(tmp_path / "mvt.png", truth, 0.05, (0.0, 0.0), estimate,
+                            {"robot0": _circle(4, 4, 2)}, dpi=80)
+    width, height = _png_size(png)
+    assert 250 <= width <= 2000 and 250 <= height <= 2000
