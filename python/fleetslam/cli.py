@@ -110,6 +110,29 @@ def _cmd_eval_relations(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_team(args: argparse.Namespace) -> int:
+    from fleetslam.evaluation.team import EVAL_JSON, FIGURE_PNG, evaluate_team
+    from fleetslam.io import FormatError
+
+    if not args.tolerance >= 0:
+        return _error("--tolerance must be >= 0")
+    if not args.delta > 0:
+        return _error("--delta must be > 0")
+    try:
+        result = evaluate_team(args.outdir, args.truthdir, tolerance_secs=args.tolerance, delta_secs=args.delta)
+    except FormatError as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e))
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(result.summary())
+        written = [EVAL_JSON] + ([FIGURE_PNG] if result.map is not None else [])
+        print(f"wrote {' '.join(str(args.outdir / name) for name in written)}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleetslam", description="Multi-robot 2D laser SLAM with particle filters.")
     parser.add_argument("--version", action="version", version=f"fleetslam {__version__}")
@@ -139,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.add_argument("--tolerance", type=float, default=1e-3, metavar="SECS", help="largest stamp difference that matches (default 0.001)")
     e.set_defaults(func=_cmd_eval_relations)
+    e = esub.add_parser("team", help="a team run (fleetslam team) against the simulator's ground truth: ATE, RPE, coverage, map accuracy")
+    e.add_argument("outdir", type=Path, metavar="OUTDIR", help="output folder of `fleetslam team` (eval.json and map_vs_truth.png are written into it)")
+    e.add_argument("truthdir", type=Path, metavar="TRUTHDIR", help="folder with <robot>.tum and map.yaml, or a team dataset folder with truth/")
+    e.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.add_argument("--tolerance", type=float, default=1e-3, metavar="SECS", help="largest stamp difference that matches (default 0.001)")
+    e.add_argument("--delta", type=float, default=1.0, metavar="SECS", help="time between the poses of a relative pose error (default 1.0)")
+    e.set_defaults(func=_cmd_eval_team)
     return parser
 
 

@@ -1,4 +1,4 @@
-"""Trajectory evaluation: the SLAM benchmark's relation metric."""
+"""Trajectory evaluation: the SLAM benchmark's relation metric; a team run against ground truth."""
 
 from .relations import (
     RelationResult,
@@ -6,5 +6,13 @@ from .relations import (
     evaluate_relations_files,
     load_relations,
 )
+from .team import TeamEvaluation, evaluate_team
 
-__all__ = ["RelationResult", "evaluate_relations", "evaluate_relations_files", "load_relations"]
+__all__ = [
+    "RelationResult",
+    "evaluate_relations",
+    "evaluate_relations_files",
+    "load_relations",
+    "TeamEvaluation",
+    "evaluate_team",
+]
