@@ -84,6 +84,32 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
     return 130 if result.interrupted else 0
 
 
+def _cmd_team(args: argparse.Namespace) -> int:
+    from fleetslam import _native
+    from fleetslam.config import load_config
+    from fleetslam.io import FormatError
+    from fleetslam.team import load_team, print_summary, run_team
+
+    if args.particles is not None and args.particles < 1:
+        return _error("--particles must be at least 1")
+    if args.seed is not None and args.seed < 0:
+        return _error("--seed must be >= 0")
+    try:
+        team = load_team(args.dir, origin=args.origin)
+        overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
+        config = load_config(args.config, overrides)
+        if not args.quiet and len(team.logs) == 1:
+            print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
+        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps)
+    except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+    if not args.quiet:
+        print_summary(result)
+    return 130 if result.interrupted else 0
+
+
 def _cmd_config(args: argparse.Namespace) -> int:
     from fleetslam.config import default_config_toml
 
@@ -149,6 +175,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_lodo)
+
+    p = sub.add_parser("team", help="map a team: one log per robot in a folder; robots join at encounters")
+    p.add_argument("dir", type=Path, metavar="DIR", help="team dataset folder: <robot>.clf[.gz] logs and an optional team.toml")
+    _add_filter_options(p)
+    p.add_argument("--origin", metavar="ROBOT", help="the robot that seeds the map (default: team.toml's origin, else the first name)")
+    p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "
+                   "or joins plus acausal virtual robots (default: [team] mode, virtual)")
+    p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
+    p.set_defaults(func=_cmd_team)
 
     p = sub.add_parser("config", help="print the default config (TOML)")
     p.set_defaults(func=_cmd_config)

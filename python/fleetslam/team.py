@@ -1,0 +1,347 @@
+"""The team job behind `fleetslam team`: a team dataset folder in, the combined map,
+every robot's trajectory, the encounters and the figures out.
+
+A team dataset is a folder with one CARMEN log per robot (``<robot>.clf`` or
+``<robot>.clf.gz``; the robot's name is the file stem) and an optional
+``team.toml``::
+
+    origin = "robot0"          # the robot that seeds the map (default: the first name)
+    robot_radius_m = 0.2       # robots are discs of this radius
+    [detector]                 # noise of the ROBOTSEEN measurements (std dev)
+    sigma_xy_m = 0.03
+    sigma_theta_rad = 0.02
+    [initial_poses]            # optional: each robot's pose at its first scan (known mode)
+    robot0 = [0.0, 0.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from fleetslam import __version__, _native
+from fleetslam.config import parse_toml, tomllib
+from fleetslam.io import FormatError, write_map, write_tum
+from fleetslam.pipeline import MapResult, _progress, log_odds_to_probability, peak_rss_bytes
+
+#: Events (scans and detections of all robots) handed to the engine per call.
+CHUNK_EVENTS = 200
+
+LOG_SUFFIXES = (".clf.gz", ".clf")
+
+TEAM_KEYS = {"origin", "robot_radius_m", "detector", "initial_poses"}
+DETECTOR_KEYS = {"range_m", "sigma_xy_m", "sigma_theta_rad"}
+
+
+@dataclass
+class TeamDataset:
+    folder: Path
+    #: (robot name, log path), sorted by name.
+    logs: List[Tuple[str, Path]]
+    origin: str
+    robot_radius_m: float = 0.2
+    sigma_xy_m: float = 0.03
+    sigma_theta_rad: float = 0.02
+    initial_poses: Dict[str, Tuple[float, float, float]] = field(default_factory=dict)
+    team_toml: Optional[Path] = None
+
+    def spec(self) -> Dict[str, Any]:
+        return {
+            "origin": self.origin,
+            "robot_radius_m": self.robot_radius_m,
+            "detector": {"sigma_xy_m": self.sigma_xy_m, "sigma_theta_rad": self.sigma_theta_rad},
+            "initial_poses": {k: list(v) for k, v in self.initial_poses.items()},
+        }
+
+
+def robot_name(path: Path) -> Optional[str]:
+    """The robot a log belongs to (its file stem), or None if it is not a team log."""
+    for suffix in LOG_SUFFIXES:
+        if path.name.endswith(suffix) and len(path.name) > len(suffix):
+            return path.name[: -len(suffix)]
+    return None
+
+
+def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
+    """Finds the logs of a team folder and reads its team.toml; raises FormatError
+    naming the file (and field) on bad input."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FormatError(folder, "not a folder (a team dataset is a folder of <robot>.clf logs)")
+    logs = sorted((name, p) for p in folder.iterdir() if p.is_file() and (name := robot_name(p)) is not None)
+    names = [n for n, _ in logs]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise FormatError(folder, f"robot {repeated[0]!r} has both a .clf and a .clf.gz log; keep one")
+    if not logs:
+        raise FormatError(folder, "no robot logs found (expected <robot>.clf or <robot>.clf.gz files)")
+    team = TeamDataset(folder=folder, logs=logs, origin=names[0])
+    path = folder / "team.toml"
+    if path.exists():
+        team.team_toml = path
+        _read_team_toml(path, team, names)
+    if origin is not None:
+        team.origin = origin
+    if team.origin not in names:
+        where = "--origin" if origin is not None else f"{path}: field origin"
+        raise FormatError(folder, f"{where}: robot {team.origin!r} has no log here (robots: {', '.join(names)})")
+    return team
+
+
+def _read_team_toml(path: Path, team: TeamDataset, names: List[str]) -> None:
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise FormatError(path, f"not valid TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise FormatError(path, "not UTF-8 text") from None
+    unknown = sorted(set(data) - TEAM_KEYS)
+    if unknown:
+        raise FormatError(path, f"unknown key (known: {', '.join(sorted(TEAM_KEYS))})", field=unknown[0])
+
+    def number(table: Dict[str, Any], key: str, name: str, positive: bool = False) -> Optional[float]:
+        if key not in table:
+            return None
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (positive and v == 0):
+            raise FormatError(path, f"must be a {'positive' if positive else 'non-negative'} number, got {v!r}", field=name)
+        return float(v)
+
+    if "origin" in data:
+        if not isinstance(data["origin"], str):
+            raise FormatError(path, f"must be a robot name, got {data['origin']!r}", field="origin")
+        team.origin = data["origin"]
+    radius = number(data, "robot_radius_m", "robot_radius_m")
+    if radius is not None:
+        team.robot_radius_m = radius
+    detector = data.get("detector", {})
+    if not isinstance(detector, dict):
+        raise FormatError(path, "must be a table", field="detector")
+    unknown = sorted(set(detector) - DETECTOR_KEYS)
+    if unknown:
+        raise FormatError(path, f"unknown key (known: {', '.join(sorted(DETECTOR_KEYS))})", field=f"detector.{unknown[0]}")
+    for key in ("sigma_xy_m", "sigma_theta_rad"):
+        v = number(detector, key, f"detector.{key}")
+        if v is not None:
+            setattr(team, key, v)
+    poses = data.get("initial_poses", {})
+    if not isinstance(poses, dict):
+        raise FormatError(path, "must be a table of robot = [x, y, theta]", field="initial_poses")
+    for name, pose in poses.items():
+        ok = isinstance(pose, list) and len(pose) == 3 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose
+        )
+        if not ok:
+            raise FormatError(path, f"must be [x, y, theta] (3 numbers), got {pose!r}", field=f"initial_poses.{name}")
+        if name not in names:
+            raise FormatError(path, f"robot {name!r} has no log in the folder", field=f"initial_poses.{name}")
+        team.initial_poses[name] = (float(pose[0]), float(pose[1]), float(pose[2]))
+
+
+def _spans(stamps: np.ndarray, idx_causal_start: Optional[float]) -> List[Tuple[float, float, str]]:
+    if len(stamps) == 0:
+        return []
+    if idx_causal_start is None:
+        return [(float(stamps[0]), float(stamps[-1]), "causal")]
+    spans = []
+    if stamps[0] < idx_causal_start:
+        spans.append((float(stamps[0]), float(idx_causal_start), "acausal"))
+    spans.append((float(max(idx_causal_start, stamps[0])), float(stamps[-1]), "causal"))
+    return spans
+
+
+def run_team(
+    team: TeamDataset,
+    outdir: Path,
+    config_toml: str,
+    progress: bool = True,
+    robot_maps: bool = False,
+) -> MapResult:
+    """Runs the team filter over a team dataset and writes its outputs to `outdir`."""
+    from fleetslam.viz.team import plot_encounter_diagram, plot_robot_maps, plot_team_map, robot_colors
+
+    t_start = time.perf_counter()
+    cpu_start = time.process_time()
+    logs = [(name, _native.read_carmen(path)) for name, path in team.logs]
+    t_read = time.perf_counter()
+    mapper = _native.TeamMapper(
+        logs,
+        team.origin,
+        robot_radius_m=team.robot_radius_m,
+        detector_sigma_xy_m=team.sigma_xy_m,
+        detector_sigma_theta_rad=team.sigma_theta_rad,
+        initial_poses=team.initial_poses,
+        config_toml=config_toml,
+    )
+    config = parse_toml(mapper.config_toml)
+    outdir.mkdir(parents=True, exist_ok=True)
+    (outdir / "config.toml").write_text(mapper.config_toml, encoding="utf-8")
+
+    interrupted = False
+    bar = _progress(mapper.event_count, progress, f"team {team.folder.name}")
+    try:
+        while not mapper.done:
+            bar.update(mapper.step(CHUNK_EVENTS))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    t_mapped = time.perf_counter()
+
+    names = mapper.robot_names
+    colors = robot_colors(names)
+    reports = mapper.reports()
+    encounters = mapper.encounters()
+
+    # Trajectories and paths of the robots that joined.
+    traj_dir = outdir / "trajectories"
+    traj_dir.mkdir(exist_ok=True)
+    for old in traj_dir.glob("*.tum"):
+        old.unlink()
+    paths: Dict[str, List[Tuple[str, np.ndarray]]] = {}
+    spans: Dict[str, list] = {}
+    for r, report in enumerate(reports):
+        name = report["name"]
+        if not report["joined"]:
+            continue
+        stamps, poses = mapper.trajectory(r)
+        if len(stamps):
+            write_tum(traj_dir / f"{name}.tum", stamps, poses)
+        causal, acausal = mapper.instance_paths(r)
+        paths[name] = [(kind, p[:, :2]) for kind, p in (("causal", causal), ("acausal", acausal)) if len(p) > 1]
+        split = report["joined_at"] if report["via"] in ("causal", "acausal") and config["team"]["mode"] == "virtual" else None
+        spans[name] = _spans(stamps, split)
+
+    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
+    prob = log_odds_to_probability(log_odds)
+    write_map(outdir / "map", prob, resolution_m, origin_xy)
+    joined = [r["name"] for r in reports if r["joined"]]
+    plot_team_map(
+        outdir / "map.png",
+        prob,
+        resolution_m,
+        origin_xy,
+        paths,
+        title=f"{team.folder.name}: {len(joined)} of {len(names)} robots, {config['team']['mode']} mode, "
+        f"{config['filter']['particles']} particles",
+        colors=colors,
+    )
+    with open(outdir / "encounters.csv", "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome"])
+        for e in encounters:
+            w.writerow([f"{e['stamp']:.6f}", e["observer"], e["observed"], f"{e['x']:.4f}", f"{e['y']:.4f}",
+                        f"{e['theta']:.4f}", e["instance"], e["outcome"]])
+    plot_encounter_diagram(
+        outdir / "encounters.png",
+        [{"name": r["name"], "first_stamp": r["first_stamp"], "last_stamp": r["last_stamp"], "in_map": spans.get(r["name"], [])}
+         for r in reports],
+        [e for e in encounters if e["observed"] in names and e["observed"] != e["observer"]],
+        title=f"{team.folder.name}: encounters",
+        colors=colors,
+    )
+    outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
+
+    if robot_maps and not interrupted:
+        own = []
+        maps_dir = outdir / "robot_maps"
+        for name, log in logs:
+            single = _native.Mapper(log, mapper.config_toml)
+            while not single.done:
+                single.step(500)
+            lo, res, org = single.map_log_odds()
+            p = log_odds_to_probability(lo)
+            write_map(maps_dir / name, p, res, org)
+            _, poses = single.trajectory()
+            own.append((name, p, res, org, poses[:, :2]))
+        plot_robot_maps(outdir / "robot_maps.png", own, title="each robot's own single-robot map", colors=colors)
+        outputs += ["robot_maps/", "robot_maps.png"]
+    t_written = time.perf_counter()
+
+    stats = mapper.stats()
+    update_secs = np.asarray(stats.pop("update_secs"))
+    backlog = np.asarray(stats.pop("backlog"))
+    first = min(r["first_stamp"] for r in reports)
+    last = max(r["last_stamp"] for r in reports)
+    data_secs = last - first
+    mapping_secs = t_mapped - t_read
+    robots = {}
+    for r in reports:
+        robots[r["name"]] = {
+            "log": os.fspath(dict(team.logs)[r["name"]]),
+            "joined": r["joined"],
+            "joined_at": r["joined_at"],
+            "joined_by": r["joined_by"],
+            "via": r["via"],
+            "scans": r["scans"],
+            "scans_in_map": r["scans_in_map"],
+            "filter_updates": r["updates"],
+            "first_stamp": r["first_stamp"],
+            "last_stamp": r["last_stamp"],
+            "in_map_span": [spans[r["name"]][0][0], spans[r["name"]][-1][1]] if spans.get(r["name"]) else None,
+        }
+    counts = {o: sum(1 for e in encounters if e["outcome"] == o) for o in ("joined", "ignored", "unused")}
+    summary = {
+        "fleetslam_version": __version__,
+        "command": "team",
+        "input": os.fspath(team.folder),
+        "mode": config["team"]["mode"],
+        "origin": team.origin,
+        "interrupted": interrupted,
+        "team": team.spec(),
+        "config": config,
+        "robots": robots,
+        "encounters": {"total": len(encounters), **counts},
+        "warnings": mapper.warnings,
+        "timings": {
+            "read_secs": t_read - t_start,
+            "mapping_secs": mapping_secs,
+            "write_secs": t_written - t_mapped,
+            "total_secs": t_written - t_start,
+            "cpu_secs": time.process_time() - cpu_start,
+            "data_secs": data_secs,
+            "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
+            "updates": len(update_secs),
+            "update_ms_mean": float(update_secs.mean() * 1e3) if len(update_secs) else None,
+            "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if len(update_secs) else None,
+            "update_ms_max": float(update_secs.max() * 1e3) if len(update_secs) else None,
+            "backlog_max": int(backlog.max()) if len(backlog) else 0,
+        },
+        "filter": {k: stats[k] for k in ("updates", "resamples", "effective_sample_size", "particles")},
+        "grid": stats["grid"],
+        "peak_rss_bytes": peak_rss_bytes(),
+        "outputs": outputs + ["run.json"],
+    }
+    (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)
+
+
+def print_summary(result: MapResult, file=sys.stderr) -> None:
+    s = result.summary
+    t = s["timings"]
+    rtf = t["real_time_factor"]
+    print(
+        f"{'interrupted: ' if result.interrupted else ''}team of {len(s['robots'])} in {t['mapping_secs']:.1f} s "
+        f"({t['data_secs']:.0f} s of data" + (f", {rtf:.1f}x real time" if rtf else "") + f"), {s['mode']} mode",
+        file=file,
+    )
+    for name, r in s["robots"].items():
+        if r["joined"]:
+            how = "origin" if r["via"] == "origin" else ("known pose" if r["via"] == "known" else
+                                                         f"seen by {r['joined_by']} ({r['via']}) at {r['joined_at']:.1f} s")
+            share = 100.0 * r["scans_in_map"] / r["scans"] if r["scans"] else 0.0
+            print(f"  {name}: joined ({how}); {r['scans_in_map']}/{r['scans']} scans in the map ({share:.0f}%)", file=file)
+        else:
+            print(f"  {name}: never joined (no usable encounter with a robot in the map); its data is not in the map", file=file)
+    for w in s["warnings"]:
+        print(f"  warning: {w}", file=file)
+    print(f"outputs in {result.outdir}/: {' '.join(s['outputs'])}", file=file)

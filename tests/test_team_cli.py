@@ -1,0 +1,164 @@
+"""`fleetslam team` on small teams written here from the built-in example room: robot
+b drives the same loops as robot a, 8 s behind it, and a sees b once."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fleetslam.datasets import write_room_log
+from fleetslam.io import read_tum
+
+SCANS = 120
+LAG_S = 8.0
+STEP_S = 0.2  # the example log's scan period
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fleetslam", *args], capture_output=True, text=True, timeout=300)
+
+
+def relative(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
+
+
+def shift_log(path: Path, seconds: float) -> None:
+    """Moves every stamp of a log written by write_room_log by `seconds`."""
+    out = []
+    for line in path.read_text().splitlines():
+        f = line.split()
+        if f and f[0] in ("ODOM", "FLASER"):
+            f[-3] = f"{float(f[-3]) + seconds:.6f}"
+            f[-1] = f"{float(f[-1]) + seconds:.6f}"
+            line = " ".join(f)
+        out.append(line)
+    path.write_text("\n".join(out) + "\n")
+
+
+def write_team(folder: Path, seen_at_scan: int = 60, observed: str = "b", lag_s: float = LAG_S) -> Path:
+    """a starts at t = 1000 s; b drives a's loops `lag_s` later. a sees b once."""
+    folder.mkdir(parents=True, exist_ok=True)
+    truth = write_room_log(folder / "a.clf", n=SCANS, seed=1)
+    write_room_log(folder / "b.clf", n=SCANS, seed=2)
+    shift_log(folder / "b.clf", lag_s)
+    lag = int(round(lag_s / STEP_S))
+    t = 1000.0 + STEP_S * seen_at_scan
+    x, y, th = relative(truth[seen_at_scan], truth[max(seen_at_scan - lag, 0)])
+    with open(folder / "a.clf", "a") as f:
+        f.write(f"ROBOTSEEN {observed} {x:.6f} {y:.6f} {th:.6f} {t:.6f} nohost {t:.6f}\n")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def team_dir(tmp_path_factory) -> Path:
+    return write_team(tmp_path_factory.mktemp("team") / "room")
+
+
+def test_virtual_mode_maps_all_of_b_and_writes_every_output(team_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    r = run_cli("team", str(team_dir), "-o", str(out), "--particles", "10")
+    assert r.returncode == 0, r.stderr
+    for name in ("map.pgm", "map.yaml", "map.png", "encounters.csv", "encounters.png", "run.json", "config.toml",
+                 "trajectories/a.tum", "trajectories/b.tum"):
+        assert (out / name).stat().st_size > 0, name
+    run = json.loads((out / "run.json").read_text())
+    assert run["command"] == "team" and run["mode"] == "virtual" and run["origin"] == "a"
+    b = run["robots"]["b"]
+    assert b["joined"] and b["via"] == "causal" and b["joined_by"] == "a"
+    assert b["scans_in_map"] == b["scans"] == SCANS
+    stamps, _ = read_tum(out / "trajectories" / "b.tum")
+    assert len(stamps) == SCANS and stamps[0] == pytest.approx(1000.0 + LAG_S)
+    rows = list(csv.DictReader(open(out / "encounters.csv")))
+    assert [(e["observer"], e["observed"], e["instance"], e["outcome"]) for e in rows] == [("a", "b", "causal", "joined")]
+    assert 'mode = "virtual"' in (out / "config.toml").read_text()
+    assert "b: joined (seen by a (causal)" in r.stderr
+
+
+def test_join_mode_leaves_out_b_before_the_encounter(team_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    r = run_cli("team", str(team_dir), "-o", str(out), "--particles", "10", "--mode", "join", "-q")
+    assert r.returncode == 0, r.stderr
+    b = json.loads((out / "run.json").read_text())["robots"]["b"]
+    # a sees b at a's scan 60, which is b's scan 60 - 40 = 20.
+    assert b["joined"] and abs((SCANS - b["scans_in_map"]) - 20) <= 1, b
+
+
+def test_known_mode_needs_initial_poses(team_dir: Path, tmp_path: Path) -> None:
+    r = run_cli("team", str(team_dir), "-o", str(tmp_path / "out"), "--mode", "known", "-q")
+    assert r.returncode == 2
+    assert "initial_poses" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_same_seed_same_output(team_dir: Path, tmp_path: Path) -> None:
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"out{k}"
+        assert run_cli("team", str(team_dir), "-o", str(out), "--particles", "8", "--seed", "5", "-q").returncode == 0
+        outs.append((out / "trajectories" / "b.tum").read_bytes() + (out / "map.pgm").read_bytes())
+    assert outs[0] == outs[1]
+
+
+def check_bad(args, *expected: str) -> str:
+    r = run_cli(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "panicked" not in r.stderr, r.stderr
+    for e in expected:
+        assert e in r.stderr, (e, r.stderr)
+    return r.stderr
+
+
+def test_bad_team_folders_get_clear_messages(team_dir: Path, tmp_path: Path) -> None:
+    out = str(tmp_path / "out")
+    check_bad(("team", str(tmp_path / "missing"), "-o", out, "-q"), "missing", "not a folder")
+    (tmp_path / "empty").mkdir()
+    check_bad(("team", str(tmp_path / "empty"), "-o", out, "-q"), "no robot logs")
+    check_bad(("team", str(team_dir), "-o", out, "--origin", "zed", "-q"), "zed", "robots: a, b")
+
+    bad = write_team(tmp_path / "badtoml")
+    (bad / "team.toml").write_text('robot_radius_m = "wide"\n')
+    check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "robot_radius_m")
+    (bad / "team.toml").write_text("[initial_poses]\na = [1.0, 2.0]\n")
+    check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "initial_poses.a")
+    (bad / "team.toml").write_text("origin = \n")
+    check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "not valid TOML")
+
+
+def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
+    # A detection naming a robot that is not in the team.
+    unknown = write_team(tmp_path / "unknown", observed="zed")
+    r = run_cli("team", str(unknown), "-o", str(tmp_path / "o1"), "--particles", "5")
+    assert r.returncode == 0, r.stderr
+    assert "zed" in r.stderr and "not a robot of the team" in r.stderr
+    assert "b: never joined" in r.stderr
+    run = json.loads((tmp_path / "o1" / "run.json").read_text())
+    assert not run["robots"]["b"]["joined"] and not (tmp_path / "o1" / "trajectories" / "b.tum").exists()
+    assert any("zed" in w for w in run["warnings"])
+
+    # One log: single-robot mapping, said so.
+    single = tmp_path / "single"
+    single.mkdir()
+    write_room_log(single / "solo.clf", n=40)
+    r = run_cli("team", str(single), "-o", str(tmp_path / "o2"), "--particles", "5")
+    assert r.returncode == 0 and "a team of one robot" in r.stderr, r.stderr
+
+    # Logs with no overlap in time (b starts after a ends): the encounter finds no
+    # scan of b near it and b never joins.
+    apart = write_team(tmp_path / "apart", lag_s=1000.0, seen_at_scan=60)
+    r = run_cli("team", str(apart), "-o", str(tmp_path / "o3"), "--particles", "5")
+    assert r.returncode == 0, r.stderr
+    assert "b has no scan within" in r.stderr and "b: never joined" in r.stderr
+
+    # An encounter at the very first scan joins.
+    first = write_team(tmp_path / "first", seen_at_scan=0, lag_s=0.0)
+    r = run_cli("team", str(first), "-o", str(tmp_path / "o4"), "--particles", "5", "-q")
+    assert r.returncode == 0, r.stderr
+    b = json.loads((tmp_path / "o4" / "run.json").read_text())["robots"]["b"]
+    assert b["joined"] and b["scans_in_map"] == SCANS
