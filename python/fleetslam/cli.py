@@ -110,6 +110,28 @@ def _cmd_team(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from fleetslam import _native
+    from fleetslam.demo import run_demo
+    from fleetslam.io import FormatError
+
+    if args.particles is not None and args.particles < 1:
+        return _error("--particles must be at least 1")
+    if args.seed is not None and args.seed < 0:
+        return _error("--seed must be >= 0")
+    try:
+        report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet)
+    except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    print(f"demo written to {args.output}/: read {report} (figures: map.png, map_vs_truth.png, robot_maps.png, encounters.png)")
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace) -> int:
     from fleetslam.config import default_config_toml
 
@@ -184,6 +206,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "or joins plus acausal virtual robots (default: [team] mode, virtual)")
     p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
     p.set_defaults(func=_cmd_team)
+
+    p = sub.add_parser("demo", help="simulate the built-in 4-robot team, map it, score it, and write a report")
+    p.add_argument("-o", "--output", metavar="OUTDIR", type=Path, default=Path("fleetslam-demo"),
+                   help="folder for the outputs (default: ./fleetslam-demo)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--seed", type=int, help="seed of the filter's random streams (overrides [filter] seed)")
+    p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("config", help="print the default config (TOML)")
     p.set_defaults(func=_cmd_config)
