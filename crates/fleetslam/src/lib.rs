@@ -9,6 +9,7 @@ pub mod geometry;
 pub mod grid;
 pub mod io;
 pub mod models;
+pub mod sim;
 pub mod slam;
 
 pub use geometry::Pose2;
