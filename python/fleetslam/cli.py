@@ -110,6 +110,44 @@ def _cmd_eval_relations(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    import math
+
+    from fleetslam import _native
+    from fleetslam.io import FormatError
+    from fleetslam.simulate import simulate_team
+
+    if args.robots is not None and not 1 <= args.robots <= 64:
+        return _error("--robots must be between 1 and 64")
+    if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 86400):
+        return _error("--duration must be a positive number of seconds (at most 86400)")
+    if args.seed is not None and not 0 <= args.seed < 2**64:
+        return _error("--seed must be between 0 and 2^64 - 1")
+    world = None if args.world == "generated" else Path(args.world)
+    if world is not None and world.suffix.lower() not in (".yaml", ".yml", ".png"):
+        return _error(f"--world must be 'generated', a map_server FILE.yaml or a FILE.png, not {args.world!r}")
+    try:
+        result = simulate_team(
+            args.output, world=world, robots=args.robots, duration_s=args.duration, seed=args.seed,
+            config=args.config, progress=not args.quiet,
+        )
+    except (_native.ConfigError, FormatError, ValueError) as e:
+        return _error(str(e))
+    except OSError as e:
+        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+    if not args.quiet:
+        cross = result.first_cross_encounter_s
+        print(
+            f"{'interrupted: ' if result.interrupted else ''}simulated {len(result.robots)} robots for "
+            f"{result.simulated_secs:.0f} s in {result.wall_secs:.1f} s: {sum(result.scans.values())} scans, "
+            f"{result.detections} detections"
+            + (f"; the start pairs first meet at {cross:.1f} s" if cross is not None else ""),
+            file=sys.stderr,
+        )
+        print(f"team dataset in {result.outdir}/: {' '.join(result.outputs)}", file=sys.stderr)
+    return 130 if result.interrupted else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleetslam", description="Multi-robot 2D laser SLAM with particle filters.")
     parser.add_argument("--version", action="version", version=f"fleetslam {__version__}")
@@ -126,6 +164,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_lodo)
+
+    p = sub.add_parser("simulate", help="simulate a team of robots exploring a building; writes a team dataset folder")
+    _add_run_options(p)
+    p.add_argument("--world", default="generated", metavar="WORLD", help="'generated' (a floor plan from the seed, the default), a map_server FILE.yaml, or a FILE.png (dark = wall)")
+    p.add_argument("--robots", type=int, metavar="N", help="number of robots (default 4: two pairs far apart)")
+    p.add_argument("--duration", type=float, metavar="SECS", help="simulated seconds (default 600)")
+    p.add_argument("--seed", type=int, help="seed of the world and every random draw (overrides [sim] seed)")
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("config", help="print the default config (TOML)")
     p.set_defaults(func=_cmd_config)

@@ -15,6 +15,8 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+mod sim;
+
 create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
 create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
 
@@ -223,5 +225,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_carmen, m)?)?;
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;
+    sim::register(m)?;
     Ok(())
 }

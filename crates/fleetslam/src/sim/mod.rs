@@ -330,12 +330,12 @@ impl Simulation {
         }
         let stamp = k as f64 / self.config.sim.step_hz;
         let host = &self.config.sim.host;
-        if k % self.odometry_every == 0 {
+        if k.checked_rem(self.odometry_every) == Some(0) {
             for (a, log) in self.agents.iter().zip(&mut self.logs) {
                 output::odom_line(log, &a.odom, a.odom_speed_mps, a.odom_turn_rps, stamp, host);
             }
         }
-        if k % self.laser_every == 0 {
+        if k.checked_rem(self.laser_every) == Some(0) {
             for i in 0..self.agents.len() {
                 self.scan(i, stamp);
             }

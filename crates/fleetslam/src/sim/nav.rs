@@ -173,10 +173,9 @@ impl Knowledge {
         for dy in -1..=1i64 {
             for dx in -1..=1i64 {
                 let (x, y) = (ix + dx, iy + dy);
-                if (dx, dy) != (0, 0) && x >= 0 && y >= 0 && x < nav.width as i64 && y < nav.height as i64 {
-                    if self.state[(y * nav.width as i64 + x) as usize] == UNKNOWN {
-                        unknown += 1;
-                    }
+                let inside = x >= 0 && y >= 0 && x < nav.width as i64 && y < nav.height as i64;
+                if (dx, dy) != (0, 0) && inside && self.state[(y * nav.width as i64 + x) as usize] == UNKNOWN {
+                    unknown += 1;
                 }
             }
         }
@@ -312,7 +311,7 @@ pub fn largest_region(nav: &NavGrid) -> Vec<bool> {
                 size += 1;
             }
         }
-        if best.map_or(true, |(b, _)| size > b) {
+        if best.is_none() || best.is_some_and(|(b, _)| size > b) {
             best = Some((size, s));
         }
     }

@@ -42,7 +42,7 @@ pub fn robotlaser_line(
     let g = geometry;
     let _ = write!(
         out,
-        "ROBOTLASER1 0 {:.6} {:.6} {:.6} {:.3} 0.010 0 {}",
+        "ROBOTLASER1 0 {:.9} {:.9} {:.9} {:.3} 0.010 0 {}",
         g.start_angle_rad,
         g.field_of_view_rad,
         g.resolution_rad,

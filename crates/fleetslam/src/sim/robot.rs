@@ -217,9 +217,9 @@ impl Agent {
         }
         // Every so often: is the goal still worth going to?
         let check_every = (ctx.exploration.goal_check_interval_s * ctx.step_hz).round().max(1.0) as u64;
-        if ctx.step % check_every == 0 {
+        if ctx.step.checked_rem(check_every) == Some(0) {
             if let Task::Explore(k) = &self.task {
-                let stale = ctx.nav.index_of(goal.0, goal.1).map_or(true, |g| !k.is_frontier(ctx.nav, g));
+                let stale = !ctx.nav.index_of(goal.0, goal.1).is_some_and(|g| k.is_frontier(ctx.nav, g));
                 if stale && !self.wandering() {
                     self.plan(ctx, team, planner, index);
                     return (0.0, 0.0);
@@ -387,7 +387,7 @@ impl Agent {
                             let c = nav.centre(i);
                             if blacklist.iter().all(|&b| dist(b, c) > 1.0) {
                                 let score = cost_m + jitter(c) + spread(c);
-                                if best.map_or(true, |(b, _)| score < b) {
+                                if !best.is_some_and(|(b, _)| score >= b) {
                                     best = Some((score, i));
                                 }
                             }

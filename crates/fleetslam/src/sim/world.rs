@@ -107,7 +107,10 @@ impl World {
 
     /// Occupied, or outside the grid.
     pub fn is_occupied(&self, x: f64, y: f64) -> bool {
-        self.cell_of(x, y).map_or(true, |(ix, iy)| self.occupied[iy * self.width + ix])
+        match self.cell_of(x, y) {
+            Some((ix, iy)) => self.occupied[iy * self.width + ix],
+            None => true,
+        }
     }
 
     /// A lower bound of the distance from (x, y) to the nearest occupied area; 0
