@@ -165,7 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.set_defaults(func=_cmd_lodo)
 
-    p = sub.add_parser("simulate", help="simulate a team of robots exploring a building; writes a team dataset folder")
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a team of robots exploring a building; writes a team dataset folder",
+        description="Simulates a team and writes OUTDIR/robot*.clf, team.toml, truth/ and sim.toml. "
+        "--config takes a simulator TOML: any subset of the sections of an OUTDIR/sim.toml.",
+    )
     _add_run_options(p)
     p.add_argument("--world", default="generated", metavar="WORLD", help="'generated' (a floor plan from the seed, the default), a map_server FILE.yaml, or a FILE.png (dark = wall)")
     p.add_argument("--robots", type=int, metavar="N", help="number of robots (default 4: two pairs far apart)")

@@ -1,5 +1,8 @@
 //! Bindings of the simulator (`fleetslam::sim`): conversions and errors only.
 
+// pyo3 0.22's #[pymethods] expand to `.into()` conversions clippy calls useless.
+#![allow(clippy::useless_conversion)]
+
 use crate::ConfigError;
 use fleetslam::sim::{SimConfig, SimError, Simulation, World};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2};
@@ -7,6 +10,11 @@ use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
+
+/// (stamps (N,), poses (N, 3)).
+type StampedPoses<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+/// (values (H, W), resolution_m, (origin_x_m, origin_y_m)).
+type GridArrays<'py> = (Bound<'py, PyArray2<f32>>, f64, (f64, f64));
 
 fn to_py_err(e: SimError) -> PyErr {
     match e {
@@ -130,7 +138,7 @@ impl PySimulation {
     }
 
     /// (stamps (N,), true poses (N, 3) in the world frame) at one robot's scans.
-    fn truth<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn truth<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<StampedPoses<'py>> {
         if robot >= self.inner.names().len() {
             return Err(PyValueError::new_err(format!("no robot {robot}")));
         }
@@ -143,7 +151,7 @@ impl PySimulation {
 
     /// (prob (H, W) float32 with row 0 the lowest y, NaN where no robot can see;
     /// resolution_m; (origin_x_m, origin_y_m)).
-    fn truth_map<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {
+    fn truth_map<'py>(&self, py: Python<'py>) -> PyResult<GridArrays<'py>> {
         let (prob, w, h, res, origin) = self.inner.truth_map();
         Ok((PyArray1::from_vec_bound(py, prob).reshape([h, w])?, res, origin))
     }
