@@ -16,6 +16,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 mod team;
+mod sim;
 
 create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
 create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
@@ -226,5 +227,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;
     team::register(m)?;
+    sim::register(m)?;
     Ok(())
 }
