@@ -287,6 +287,26 @@ mod tests {
     }
 
     #[test]
+    fn beams_ending_on_a_teammate_are_dropped() {
+        let cfg = Config::default();
+        let scan = corridor_scan(&cfg);
+        let at = |x: f64, y: f64| RobotInstance { pose: Pose2::new(x, y, 0.0), path: None };
+        // Instance 0 scans; instance 1 stands 1 m to its left, against the wall at y = 1.
+        let instances = vec![at(0.0, 0.0), at(0.0, 0.9)];
+        let mates = Teammates { instances: vec![1], radius_m: 0.35 };
+        let masked = mates.mask(&instances, 0, &instances[0].pose, &scan).expect("a teammate is in reach");
+        let near = |p: &(f64, f64)| (p.0 - 0.0).hypot(p.1 - 0.9) <= 0.35;
+        let dropped = scan.hits_in_robot.iter().filter(|p| near(p)).count();
+        assert!(dropped > 5, "the wall behind the teammate has {dropped} end points");
+        assert_eq!(masked.hits_in_robot.len(), scan.hits_in_robot.len() - dropped);
+        assert!(!masked.hits_in_robot.iter().any(near) && !masked.scored_in_robot.iter().any(near));
+        // Far away, or the updated instance itself: no copy, nothing dropped.
+        let far = vec![at(0.0, 0.0), at(100.0, 0.0)];
+        assert!(mates.mask(&far, 0, &far[0].pose, &scan).is_none());
+        assert!(Teammates { instances: vec![0], radius_m: 0.35 }.mask(&instances, 0, &instances[0].pose, &scan).is_none());
+    }
+
+    #[test]
     fn the_filter_holds_a_pose_against_noisy_odometry() {
         // Odometry says the robot turns 0.05 rad per step; the scan says it stays put.
         // The filter should follow the scan.
