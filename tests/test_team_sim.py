@@ -41,10 +41,10 @@ from fleetslam.io import read_tum
 SIM_SEED = 1
 TEAM_SEED = 1
 PARTICLES = 15
-#: A join may come a little after the first usable sighting: the join needs a kept
-#: scan of the observed robot within [team] join_time_s (1 s) of the encounter, and a
-#: robot standing still keeps a scan only every [team] stationary_update_s (5 s).
-JOIN_SLACK_S = 6.0
+#: A join comes at the first sighting by a robot in the map (a robot standing still
+#: is queued at its scan nearest the sighting, though decimation skipped it); the
+#: slack only covers the stamps' rounding.
+JOIN_SLACK_S = 0.5
 
 RELAY_STARTS = [[5.5, 5.5, 1.5708], [30.5, 9.0, -1.5708], [33.5, 21.0, 3.14159], [3.0, 21.0, 0.0]]
 RELAY_ROUTES = [
@@ -233,7 +233,7 @@ def test_relay_join_mode_maps_each_robot_from_its_join_on(relay, tmp_path: Path)
         r = run["robots"][name]
         assert r["joined"] and r["via"] == "causal" and r["joined_by"] == f"robot{i - 1}", (name, r)
         # Where the logs say: the first sighting by a robot already in the map (or a
-        # few seconds later, see JOIN_SLACK_S), and by an encounter of joined_by at that stamp.
+        # moment, see JOIN_SLACK_S), and by an encounter of joined_by at that stamp.
         first = first_causal_sighting(seen, name, run["robots"])
         assert first is not None and first[1] == r["joined_by"], (name, first, r)
         assert first[0] <= r["joined_at"] <= first[0] + JOIN_SLACK_S, (name, first, r)

@@ -456,17 +456,7 @@ impl TeamMapper {
                 return;
             }
         }
-        let p = robot.kept.len();
-        robot.kept.push(i);
-        let mut here = Vec::new();
-        while let Some(&e) = robot.pending.front() {
-            if self.encounters[e].stamp_secs > record.stamp_secs {
-                break;
-            }
-            here.push(e);
-            robot.pending.pop_front();
-        }
-        robot.attached.push(here);
+        let p = self.keep(r, i);
         if !self.deferred.is_empty() {
             self.retry_deferred(false);
         }
@@ -483,6 +473,25 @@ impl TeamMapper {
             self.causal_step(r);
             self.acausal_step(r);
         }
+    }
+
+    /// Queues scan i of robot r (a scan after its last kept one), with the encounters
+    /// up to its stamp; returns its kept position.
+    fn keep(&mut self, r: usize, i: usize) -> usize {
+        let robot = &mut self.robots[r];
+        let stamp = robot.stamps[i];
+        let p = robot.kept.len();
+        robot.kept.push(i);
+        let mut here = Vec::new();
+        while let Some(&e) = robot.pending.front() {
+            if self.encounters[e].stamp_secs > stamp {
+                break;
+            }
+            here.push(e);
+            robot.pending.pop_front();
+        }
+        robot.attached.push(here);
+        p
     }
 
     fn join_origin(&mut self, r: usize, p: usize) {
@@ -660,20 +669,35 @@ impl TeamMapper {
         if !later_scan_read && !final_try {
             return false;
         }
-        // The observed robot's kept scan nearest the encounter.
-        let k = observed.kept.partition_point(|&i| observed.stamps[i] < t);
-        let candidates = [k.checked_sub(1), (k < observed.kept.len()).then_some(k)];
-        let Some(k) = candidates
+        // The observed robot must have data around the encounter. It enters at its
+        // scan nearest the encounter: queued now if decimation skipped it and nothing
+        // after it is queued yet (a robot standing still keeps one scan per
+        // `stationary_update_s`), else at the nearest queued scan, the motion source
+        // bridging the time between.
+        let n = observed.stamps.partition_point(|&s| s < t);
+        let nearest_read = [n.checked_sub(1), (n < observed.stamps.len()).then_some(n)]
             .into_iter()
             .flatten()
-            .min_by(|&a, &b| (observed.kept_stamp(a) - t).abs().total_cmp(&(observed.kept_stamp(b) - t).abs()))
-            .filter(|&k| (observed.kept_stamp(k) - t).abs() <= tolerance)
-        else {
+            .min_by(|&a, &b| (observed.stamps[a] - t).abs().total_cmp(&(observed.stamps[b] - t).abs()))
+            .filter(|&i| (observed.stamps[i] - t).abs() <= tolerance);
+        let Some(i) = nearest_read else {
             let note = format!("{} has no scan within {tolerance} s of this encounter ([team] join_time_s)", observed.name);
             self.warnings.push(format!("{}: encounter at {t:.3} s: {note}", self.robots[r].name));
             self.encounters[e].note = Some(note);
             return true;
         };
+        let k = if observed.kept.last().is_some_and(|&last| i > last) {
+            self.keep(q, i)
+        } else {
+            let observed = &self.robots[q];
+            let k = observed.kept.partition_point(|&j| observed.stamps[j] < t);
+            [k.checked_sub(1), (k < observed.kept.len()).then_some(k)]
+                .into_iter()
+                .flatten()
+                .min_by(|&a, &b| (observed.kept_stamp(a) - t).abs().total_cmp(&(observed.kept_stamp(b) - t).abs()))
+                .unwrap_or(0)
+        };
+        let observed = &self.robots[q];
         // Observer at the encounter time, then the observed robot at its scan k, each
         // moved along its own motion source from the scan its instance is at.
         let observer = &self.robots[r];

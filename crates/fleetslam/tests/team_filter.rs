@@ -72,6 +72,8 @@ fn truth(robot: &str, t: f64) -> Pose2 {
         "a" => Pose2::new(0.5 * t.min(23.0), 0.1, 0.0),
         // b drives -x towards a, stops there.
         "b" => Pose2::new(25.0 - 0.5 * t.min(23.0), -0.1, PI),
+        // s stands still all the time.
+        "s" => Pose2::new(14.0, -0.3, PI),
         // c drives +x away from both, from behind b.
         _ => Pose2::new(28.0 + 0.5 * t, 0.0, 0.0),
     }
@@ -245,6 +247,25 @@ fn an_encounter_at_the_very_first_scan_joins() {
     let b = &mapper.reports()[1];
     assert!(b.join.is_some());
     assert_eq!(b.in_map, Some((0, (DURATION_S * RATE_HZ) as usize - 1)));
+}
+
+#[test]
+fn a_robot_standing_still_joins_at_its_first_sighting() {
+    // s keeps one scan per [team] stationary_update_s (5 s); a sees it at 12.1 s, 2 s
+    // from its nearest kept scan, and s must join right there.
+    let walls = corridor();
+    let data = vec![robot_data("a", &walls, vec![seen("a", "s", 12.1)]), robot_data("s", &walls, vec![])];
+    let mut s = spec();
+    s.initial_poses.insert("s".into(), truth("s", 0.0));
+    let mut config = Config::default();
+    config.filter.particles = 10;
+    let mut mapper = TeamMapper::new(data, s, config).unwrap();
+    while !mapper.done() {
+        mapper.step(100);
+    }
+    assert_eq!(mapper.encounters()[0].outcome, Outcome::Joined, "{:?}", mapper.warnings);
+    assert_eq!(mapper.reports()[1].in_map, Some((0, (DURATION_S * RATE_HZ) as usize - 1)));
+    assert!(worst_error(&mapper, 1, "s") < 0.2);
 }
 
 #[test]
