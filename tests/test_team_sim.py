@@ -232,8 +232,8 @@ def test_relay_join_mode_maps_each_robot_from_its_join_on(relay, tmp_path: Path)
         name = f"robot{i}"
         r = run["robots"][name]
         assert r["joined"] and r["via"] == "causal" and r["joined_by"] == f"robot{i - 1}", (name, r)
-        # Where the logs say: the first sighting by a robot already in the map (or a
-        # moment, see JOIN_SLACK_S), and by an encounter of joined_by at that stamp.
+        # Where the logs say: at the first sighting by a robot already in the map
+        # (within JOIN_SLACK_S), by an encounter of joined_by at that stamp.
         first = first_causal_sighting(seen, name, run["robots"])
         assert first is not None and first[1] == r["joined_by"], (name, first, r)
         assert first[0] <= r["joined_at"] <= first[0] + JOIN_SLACK_S, (name, first, r)
