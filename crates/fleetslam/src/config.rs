@@ -147,6 +147,8 @@ impl Config {
             ("teammate_margin_m", self.team.teammate_margin_m),
             ("teammate_time_s", self.team.teammate_time_s),
             ("join_time_s", self.team.join_time_s),
+            ("detection_mask_s", self.team.detection_mask_s),
+            ("robot_speed_mps", self.team.robot_speed_mps),
         ] {
             if !non_negative(v) {
                 return bad("team", field, "must be a finite number >= 0");
@@ -373,6 +375,15 @@ pub struct TeamConfig {
     /// An encounter joins the observed robot only if one of its scans lies within
     /// this time of the encounter (s).
     pub join_time_s: f64,
+    /// A robot's own detections of others mask its scans for this long (s): the end
+    /// points on the detected robot (its radius plus the margin, plus
+    /// `robot_speed_mps` times the detection's age) are dropped before the front end
+    /// and the filter, whether or not that robot is in the map yet. Without it a
+    /// robot moving along in a corridor looks like a wall to the scan matcher.
+    /// 0 turns it off.
+    pub detection_mask_s: f64,
+    /// The fastest a robot moves (m/s), for the detection mask.
+    pub robot_speed_mps: f64,
 }
 
 impl Default for TeamConfig {
@@ -383,6 +394,8 @@ impl Default for TeamConfig {
             teammate_margin_m: 0.15,
             teammate_time_s: 0.5,
             join_time_s: 1.0,
+            detection_mask_s: 1.0,
+            robot_speed_mps: 0.5,
         }
     }
 }

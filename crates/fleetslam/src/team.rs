@@ -191,6 +191,11 @@ struct Robot {
     join: Option<JoinInfo>,
     causal: Option<Cursor>,
     acausal: Option<Cursor>,
+    /// This robot's detections of others in the last `[team] detection_mask_s`:
+    /// (stamp, the seen robot's centre in this robot's frame).
+    recent_seen: VecDeque<(f64, Pose2)>,
+    /// Per kept position, the discs (robot frame) its scan is masked with.
+    kept_masks: Vec<Vec<(f64, f64, f64)>>,
 }
 
 impl Robot {
@@ -354,6 +359,8 @@ impl TeamMapper {
                 join: None,
                 causal: None,
                 acausal: None,
+                recent_seen: VecDeque::new(),
+                kept_masks: Vec::new(),
             });
         }
         // Time order; at one stamp, detections before scans (so a detection is
@@ -407,7 +414,11 @@ impl TeamMapper {
                 let event = self.events[self.next_event];
                 self.next_event += 1;
                 match event {
-                    Event::Detection { robot, encounter } => self.robots[robot].pending.push_back(encounter),
+                    Event::Detection { robot, encounter } => {
+                        let e = &self.encounters[encounter];
+                        self.robots[robot].recent_seen.push_back((e.stamp_secs, e.pose));
+                        self.robots[robot].pending.push_back(encounter);
+                    }
                     Event::Scan { robot, index } => self.on_scan(robot, index),
                 }
             } else if !self.finished {
@@ -435,11 +446,27 @@ impl TeamMapper {
     /// map) one causal and one acausal update of that robot.
     fn on_scan(&mut self, r: usize, i: usize) {
         let sensor = &self.config.sensor;
+        let team = &self.config.team;
+        let radius = self.spec.robot_radius_m + team.teammate_margin_m;
         let robot = &mut self.robots[r];
         let record = &robot.records[i];
+        // The robots this one saw lately, as discs that grow with the sighting's age.
+        let stamp = record.stamp_secs;
+        while robot.recent_seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
+            robot.recent_seen.pop_front();
+        }
+        let discs: Vec<(f64, f64, f64)> = robot
+            .recent_seen
+            .iter()
+            .filter(|&&(t, _)| team.detection_mask_s > 0.0 && t <= stamp)
+            .map(|&(t, p)| (p.x, p.y, radius + team.robot_speed_mps * (stamp - t)))
+            .collect();
         let pose = match &mut robot.front_end {
             Some(front_end) => {
-                let scan = record.prepare(sensor);
+                let mut scan = record.prepare(sensor);
+                if !discs.is_empty() {
+                    scan = scan.without_points_near(&discs);
+                }
                 front_end.push(record.stamp_secs, robot.has_odometry.then_some(record.odom), &scan)
             }
             None => record.odom,
@@ -457,6 +484,7 @@ impl TeamMapper {
             }
         }
         let p = self.keep(r, i);
+        self.robots[r].kept_masks[p] = discs;
         if !self.deferred.is_empty() {
             self.retry_deferred(false);
         }
@@ -491,6 +519,7 @@ impl TeamMapper {
             robot.pending.pop_front();
         }
         robot.attached.push(here);
+        robot.kept_masks.push(Vec::new());
         p
     }
 
@@ -603,7 +632,10 @@ impl TeamMapper {
         let backlog = self.backlog();
         let robot = &self.robots[r];
         let i = robot.kept[p];
-        let scan = robot.records[i].prepare(&self.config.sensor);
+        let mut scan = robot.records[i].prepare(&self.config.sensor);
+        if !robot.kept_masks[p].is_empty() {
+            scan = scan.without_points_near(&robot.kept_masks[p]);
+        }
         let teammates = self.teammates(r, robot.stamps[i]);
         self.filter.update_among(instance, motion, &scan, i as u32, &teammates);
         self.timings.push(UpdateTiming { secs: t0.elapsed().as_secs_f64(), backlog });

@@ -42,6 +42,11 @@ fn corridor() -> Vec<Segment> {
 }
 
 fn cast(walls: &[Segment], world_from_robot: &Pose2) -> Vec<f32> {
+    cast_among(walls, &[], world_from_robot)
+}
+
+/// Ranges against the walls and against other robots, discs of radius 0.2 m.
+fn cast_among(walls: &[Segment], robots: &[(f64, f64)], world_from_robot: &Pose2) -> Vec<f32> {
     (0..BEAMS)
         .map(|i| {
             let a = world_from_robot.theta - PI + i as f64 * 2.0 * PI / BEAMS as f64;
@@ -58,6 +63,18 @@ fn cast(walls: &[Segment], world_from_robot: &Pose2) -> Vec<f32> {
                 let u = ((px - ox) * dy - (py - oy) * dx) / denom;
                 if t > 1e-6 && (0.0..=1.0).contains(&u) && t < best {
                     best = t;
+                }
+            }
+            for &(cx, cy) in robots {
+                // Ray-circle: |o + t d - c| = r.
+                let (fx, fy) = (ox - cx, oy - cy);
+                let b = fx * dx + fy * dy;
+                let disc = b * b - (fx * fx + fy * fy - 0.04);
+                if disc >= 0.0 {
+                    let t = -b - disc.sqrt();
+                    if t > 1e-6 && t < best {
+                        best = t;
+                    }
                 }
             }
             best as f32
@@ -266,6 +283,72 @@ fn a_robot_standing_still_joins_at_its_first_sighting() {
     assert_eq!(mapper.encounters()[0].outcome, Outcome::Joined, "{:?}", mapper.warnings);
     assert_eq!(mapper.reports()[1].in_map, Some((0, (DURATION_S * RATE_HZ) as usize - 1)));
     assert!(worst_error(&mapper, 1, "s") < 0.2);
+}
+
+/// Two robots drive down a bare corridor 0.6 m apart, each in the other's scans,
+/// each seeing the other once a second: with the detection mask the scan matcher
+/// does not take the robot ahead for a wall that moves along.
+fn convoy(mask_s: f64) -> f64 {
+    let walls = vec![((-2.0, -1.2), (80.0, -1.2)), ((-2.0, 1.2), (80.0, 1.2)), ((-2.0, -1.2), (-2.0, 1.2))];
+    let pose = |name: &str, t: f64| Pose2::new(0.5 * t + if name == "p" { 0.6 } else { 0.0 }, 0.0, 0.0);
+    let n = 100;
+    let data: Vec<TeamRobotData> = ["f", "p"]
+        .iter()
+        .map(|&name| {
+            let other = if name == "f" { "p" } else { "f" };
+            let mut odom = Pose2::IDENTITY;
+            let records = (0..n)
+                .map(|k| {
+                    let t = k as f64 / RATE_HZ;
+                    if k > 0 {
+                        odom = odom * Pose2::new(1.03 * 0.5 / RATE_HZ, 0.0, 0.0);
+                    }
+                    let o = pose(other, t);
+                    ScanRecord {
+                        stamp_secs: 100.0 + t,
+                        odom,
+                        scan: LaserScan {
+                            stamp_secs: 100.0 + t,
+                            line: k + 1,
+                            laser_id: 1,
+                            angle_min_rad: -PI,
+                            angle_increment_rad: 2.0 * PI / BEAMS as f64,
+                            max_range_m: MAX_RANGE_M,
+                            ranges_m: cast_among(&walls, &[(o.x, o.y)], &pose(name, t)),
+                            robot_from_laser: Pose2::IDENTITY,
+                            odom: Some(odom),
+                        },
+                    }
+                })
+                .collect();
+            let detections = (0..n / 5)
+                .map(|k| {
+                    let t = k as f64;
+                    let rel = pose(name, t).between(&pose(other, t));
+                    RobotSeen { stamp_secs: 100.0 + t, line: 1, observed: other.into(), observed_in_observer: rel }
+                })
+                .collect();
+            TeamRobotData { name: name.into(), source: format!("{name}.clf"), records, detections }
+        })
+        .collect();
+    let spec = TeamSpec { origin: "f".into(), robot_radius_m: 0.2, detector_sigma_xy_m: 0.02, detector_sigma_theta_rad: 0.01, initial_poses: BTreeMap::new() };
+    let mut config = Config::default();
+    config.filter.particles = 10;
+    config.team.detection_mask_s = mask_s;
+    let mut mapper = TeamMapper::new(data, spec, config).unwrap();
+    while !mapper.done() {
+        mapper.step(100);
+    }
+    mapper.trajectory(0).iter().map(|&(_, t, p)| (p.x - pose("f", t - 100.0).x).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn a_robot_seen_ahead_is_not_taken_for_a_wall() {
+    let masked = convoy(1.0);
+    let unmasked = convoy(0.0);
+    eprintln!("convoy: worst error {masked:.3} m with the detection mask, {unmasked:.3} m without");
+    assert!(masked < 0.3, "with the detection mask, worst error {masked:.3} m");
+    assert!(unmasked > 2.0 * masked, "without it {unmasked:.3} m (with it {masked:.3} m)");
 }
 
 #[test]

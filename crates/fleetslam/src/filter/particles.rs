@@ -202,18 +202,19 @@ impl Teammates {
             return None;
         }
         let robot_from_world = world_from_robot.inverse();
-        let centres: Vec<(f64, f64)> = self
+        let discs: Vec<(f64, f64, f64)> = self
             .instances
             .iter()
             .filter(|&&j| j != updated)
             .filter_map(|&j| instances.get(j))
             .map(|other| robot_from_world.transform_point(other.pose.x, other.pose.y))
             .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + self.radius_m)
+            .map(|(x, y)| (x, y, self.radius_m))
             .collect();
-        if centres.is_empty() {
+        if discs.is_empty() {
             return None;
         }
-        Some(scan.without_points_near(&centres, self.radius_m))
+        Some(scan.without_points_near(&discs))
     }
 }
 

@@ -63,11 +63,10 @@ impl PreparedScan {
         scan
     }
 
-    /// A copy without the end points within `radius_m` of any of `centres` (robot
-    /// frame): the beams that struck another robot.
-    pub fn without_points_near(&self, centres: &[(f64, f64)], radius_m: f64) -> PreparedScan {
-        let r2 = radius_m * radius_m;
-        let far = |&&(x, y): &&(f64, f64)| centres.iter().all(|&(cx, cy)| (x - cx).powi(2) + (y - cy).powi(2) > r2);
+    /// A copy without the end points within radius r of any disc (x, y, r) of
+    /// `discs` (robot frame): the beams that struck another robot.
+    pub fn without_points_near(&self, discs: &[(f64, f64, f64)]) -> PreparedScan {
+        let far = |&&(x, y): &&(f64, f64)| discs.iter().all(|&(cx, cy, r)| (x - cx).powi(2) + (y - cy).powi(2) > r * r);
         PreparedScan {
             origin_in_robot: self.origin_in_robot,
             hits_in_robot: self.hits_in_robot.iter().filter(far).copied().collect(),
