@@ -20,7 +20,7 @@ from fleetslam.simulate import simulate_team
 from fleetslam.team import load_team, run_team
 
 #: Simulated seconds of the built-in scenario (the pairs first meet after about 100 s).
-DEMO_DURATION_S = 300.0
+DEMO_DURATION_S = 600.0
 #: The simulator's seed of the built-in scenario (the world and the robots' runs).
 DEMO_WORLD_SEED = 1
 

@@ -86,13 +86,19 @@ pub struct SingleRobotMapper {
     /// Index of the last scan that entered the filter.
     last_used: Option<usize>,
     update_secs: Vec<f64>,
+    /// The log's detections of other robots (stamp, pose in this robot's frame): they
+    /// mask the other robots out of this robot's scans (`[team] detection_mask_s`).
+    seen: Vec<(f64, Pose2)>,
 }
 
 impl SingleRobotMapper {
     pub fn new(log: &CarmenLog, config: Config) -> Result<Self, SlamError> {
         config.validate("config")?;
         let records = scan_records(log, config.input.laser_id)?;
-        Ok(Self::from_records(records, config))
+        let mut mapper = Self::from_records(records, config);
+        mapper.seen = log.detections.iter().map(|d| (d.stamp_secs, d.observed_in_observer)).collect();
+        mapper.seen.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(mapper)
     }
 
     pub fn from_records(records: Vec<ScanRecord>, config: Config) -> Self {
@@ -112,6 +118,7 @@ impl SingleRobotMapper {
             next: 0,
             last_used: None,
             update_secs: Vec::new(),
+            seen: Vec::new(),
         }
     }
 
@@ -146,16 +153,38 @@ impl SingleRobotMapper {
         end - start
     }
 
+    /// Scan i's end points, without those on the robots seen lately (robots of the
+    /// usual radius, as a single log does not say theirs).
+    fn prepare(&self, i: usize) -> PreparedScan {
+        let record = &self.records[i];
+        let scan = record.prepare(&self.config.sensor);
+        let team = &self.config.team;
+        if team.detection_mask_s <= 0.0 || self.seen.is_empty() {
+            return scan;
+        }
+        let t = record.stamp_secs;
+        let from = self.seen.partition_point(|d| d.0 < t - team.detection_mask_s);
+        let to = self.seen.partition_point(|d| d.0 <= t);
+        if from >= to {
+            return scan;
+        }
+        let radius = crate::team::DEFAULT_ROBOT_RADIUS_M + team.teammate_margin_m;
+        let discs: Vec<(f64, f64, f64)> =
+            self.seen[from..to].iter().map(|&(s, p)| (p.x, p.y, radius + team.robot_speed_mps * (t - s))).collect();
+        scan.without_points_near(&discs)
+    }
+
     /// One scan: the front end's pose for it, then (if the robot moved enough since
     /// the last scan the filter took) one filter update.
     fn process(&mut self, i: usize) {
+        let prepared_scan = if self.lodometry.is_some() { Some(self.prepare(i)) } else { None };
         let record = &self.records[i];
         // The front end needs every scan's end points; without it, only the scans
         // that pass decimation are prepared.
         let mut prepared = None;
         let pose = match &mut self.lodometry {
             Some(front_end) => {
-                let scan = prepared.insert(record.prepare(&self.config.sensor));
+                let scan = prepared.insert(prepared_scan.unwrap_or_default());
                 front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), scan)
             }
             None => record.odom,
@@ -177,7 +206,7 @@ impl SingleRobotMapper {
             }
         };
         let t0 = Instant::now();
-        let prepared = prepared.unwrap_or_else(|| self.records[i].prepare(&self.config.sensor));
+        let prepared = prepared.unwrap_or_else(|| self.prepare(i));
         self.filter.update(0, motion, &prepared, i as u32);
         self.last_used = Some(i);
         self.update_secs.push(t0.elapsed().as_secs_f64());

@@ -39,6 +39,9 @@ use rand_distr::StandardNormal;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
+/// A robot's radius when the data does not say (team.toml `robot_radius_m`).
+pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.2;
+
 /// (scan index, pose) along one instance's path, in the order it was driven.
 pub type InstancePath = Vec<(u32, Pose2)>;
 
