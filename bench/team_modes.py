@@ -4,7 +4,7 @@ Simulates a team (or takes a team folder with truth/), runs `fleetslam team` in
 known, join and virtual mode, and prints a Markdown table: per mode and robot the
 coverage (share of its scans in the map), ATE RMSE, and the map's precision/recall.
 
-    python3 bench/team_modes.py --duration 300 --particles 30 -o /tmp/modes
+    python3 bench/team_modes.py --duration 600 --particles 30 --seeds 1 2 3 -o /tmp/modes
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def main() -> int:
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--sim-seed", type=int, default=1)
     ap.add_argument("--particles", type=int, default=30)
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1], help="filter seeds (a table per seed, then a summary)")
     ap.add_argument("--modes", nargs="+", default=["known", "join", "virtual"])
     ap.add_argument("-o", "--output", type=Path, required=True)
     args = ap.parse_args()
@@ -34,11 +34,25 @@ def main() -> int:
         team = args.output / "team"
         subprocess.run([sys.executable, "-m", "fleetslam", "simulate", "-o", str(team), "--duration", str(args.duration),
                         "--robots", str(args.robots), "--seed", str(args.sim_seed), "-q"], check=True)
+    summary = {}
+    for seed in args.seeds:
+        summary[seed] = run_seed(args, team, seed)
+    if len(args.seeds) > 1:
+        print("| mode | " + " | ".join(f"team ATE, seed {s}" for s in args.seeds) + " | mean |")
+        print("|---|" + "---|" * (len(args.seeds) + 1))
+        for mode in args.modes:
+            v = [summary[s][mode] for s in args.seeds]
+            print(f"| {mode} | " + " | ".join(f"{x:.3f} m" for x in v) + f" | {sum(v) / len(v):.3f} m |")
+    return 0
+
+
+def run_seed(args, team: Path, seed: int) -> dict:
     rows = []
+    team_ate = {}
     for mode in args.modes:
-        out = args.output / mode
+        out = args.output / f"{mode}-seed{seed}"
         subprocess.run([sys.executable, "-m", "fleetslam", "team", str(team), "-o", str(out), "--mode", mode,
-                        "--particles", str(args.particles), "--seed", str(args.seed), "-q"], check=True)
+                        "--particles", str(args.particles), "--seed", str(seed), "-q"], check=True)
         run = json.loads((out / "run.json").read_text())
         ev = evaluate_team(out, team / "truth")
         m = ev.map
@@ -46,7 +60,8 @@ def main() -> int:
             rows.append((mode, name, r.joined, r.coverage, r.ate_rmse_m, r.ate_max_m))
         rows.append((mode, "map", None, None, m.occupied_precision if m else None, m.occupied_recall_observed if m else None,
                      run["timings"]["mapping_secs"], ev.team_ate_rmse_m))
-    print(f"team {team}, {args.particles} particles, seed {args.seed}")
+        team_ate[mode] = ev.team_ate_rmse_m
+    print(f"team {team}, {args.particles} particles, seed {seed}")
     print()
     print("| mode | robot | joined | coverage | ATE RMSE | ATE max |")
     print("|---|---|---|---|---|---|")
@@ -59,7 +74,8 @@ def main() -> int:
             ate_s = f"{ate:.3f} m" if joined else "-"
             max_s = f"{ate_max:.3f} m" if joined else "-"
             print(f"| {mode} | {name} | {'yes' if joined else 'no'} | {100 * cov:.1f}% | {ate_s} | {max_s} |")
-    return 0
+    print()
+    return team_ate
 
 
 if __name__ == "__main__":
