@@ -67,8 +67,8 @@ def run_seed(args, team: Path, seed: int) -> dict:
     print("|---|---|---|---|---|---|")
     for row in rows:
         if row[1] == "map":
-            mode, _, _, _, prec, rec, secs, team_ate = row
-            print(f"| {mode} | **team** | | | {team_ate:.3f} m | map precision {100 * prec:.1f}%, recall {100 * rec:.1f}%, {secs:.1f} s |")
+            mode, _, _, _, prec, rec, secs, ate_team = row
+            print(f"| {mode} | **team** | | | {ate_team:.3f} m | map precision {100 * prec:.1f}%, recall {100 * rec:.1f}%, {secs:.1f} s |")
         else:
             mode, name, joined, cov, ate, ate_max = row
             ate_s = f"{ate:.3f} m" if joined else "-"
