@@ -289,7 +289,7 @@ def run_team(
             "last_stamp": r["last_stamp"],
             "in_map_span": [spans[r["name"]][0][0], spans[r["name"]][-1][1]] if spans.get(r["name"]) else None,
         }
-    counts = {o: sum(1 for e in encounters if e["outcome"] == o) for o in ("joined", "ignored", "unused")}
+    counts = {o: sum(1 for e in encounters if e["outcome"] == o) for o in ("joined", "ignored", "weighed", "unused")}
     summary = {
         "fleetslam_version": __version__,
         "command": "team",

@@ -384,6 +384,11 @@ pub struct TeamConfig {
     pub detection_mask_s: f64,
     /// The fastest a robot moves (m/s), for the detection mask.
     pub robot_speed_mps: f64,
+    /// Later encounters between robots already in the map weigh the particles by
+    /// how well the two robots' poses in each agree with the measurement (detector
+    /// noise from team.toml, tempered by `[sensor] likelihood_scale`). Off by
+    /// default: the paper ignores them (they are recorded either way).
+    pub encounter_updates: bool,
 }
 
 impl Default for TeamConfig {
@@ -396,6 +401,7 @@ impl Default for TeamConfig {
             join_time_s: 1.0,
             detection_mask_s: 1.0,
             robot_speed_mps: 0.5,
+            encounter_updates: false,
         }
     }
 }

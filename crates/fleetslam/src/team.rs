@@ -118,6 +118,9 @@ pub enum Outcome {
     Joined,
     /// The observed robot was already in the map (recorded, not used).
     Ignored,
+    /// The observed robot was already in the map and the encounter weighed the
+    /// particles (`[team] encounter_updates`).
+    Weighed,
     /// The observer's data at that time never entered the map, or the encounter
     /// could not be used (see its note).
     Unused,
@@ -128,6 +131,7 @@ impl Outcome {
         match self {
             Outcome::Joined => "joined",
             Outcome::Ignored => "ignored",
+            Outcome::Weighed => "weighed",
             Outcome::Unused => "unused",
         }
     }
@@ -663,6 +667,9 @@ impl TeamMapper {
         let Some(q) = enc.observed else { return };
         if self.robots[q].join.is_some() {
             enc.outcome = Outcome::Ignored;
+            if self.config.team.encounter_updates && self.weigh_encounter(r, kind, e, q) {
+                self.encounters[e].outcome = Outcome::Weighed;
+            }
             return;
         }
         if self.config.team.mode == TeamMode::Known {
@@ -673,6 +680,49 @@ impl TeamMapper {
         if !self.try_join(r, kind, e, false) {
             self.deferred.push((r, kind, e));
         }
+    }
+
+    /// A later encounter between robots in the map as a measurement: each particle
+    /// is weighed by how well its poses of the two robots agree with it. Needs an
+    /// instance of the observed robot at about the encounter's time; returns whether
+    /// it weighed.
+    fn weigh_encounter(&mut self, r: usize, kind: InstanceKind, e: usize, q: usize) -> bool {
+        let (sxy, sth) = (self.spec.detector_sigma_xy_m, self.spec.detector_sigma_theta_rad);
+        if !(sxy > 0.0 && sth > 0.0) {
+            return false;
+        }
+        let (t, measured) = (self.encounters[e].stamp_secs, self.encounters[e].pose);
+        let observer = &self.robots[r];
+        let cursor = match kind {
+            InstanceKind::Causal => observer.causal.as_ref(),
+            InstanceKind::Acausal => observer.acausal.as_ref(),
+        };
+        let Some((obs_instance, Some(obs_at))) = cursor.map(|c| (c.instance, c.at)) else { return false };
+        let observed = &self.robots[q];
+        // The motion source bridges from the instance's scan to the encounter; a robot
+        // standing still has one scan per stationary_update_s.
+        let tolerance = self.config.team.teammate_time_s + self.config.team.stationary_update_s;
+        let Some((seen_instance, seen_at)) = [&observed.causal, &observed.acausal]
+            .into_iter()
+            .flatten()
+            .filter_map(|c| c.at.map(|at| (c.instance, at)))
+            .filter(|&(_, at)| (observed.kept_stamp(at) - t).abs() <= tolerance)
+            .min_by(|a, b| (observed.kept_stamp(a.1) - t).abs().total_cmp(&(observed.kept_stamp(b.1) - t).abs()))
+        else {
+            return false;
+        };
+        let observer_to_t = observer.kept_pose(obs_at).between(&observer.motion_at(t));
+        let seen_to_t = observed.kept_pose(seen_at).between(&observed.motion_at(t));
+        let scale = self.config.sensor.likelihood_scale;
+        self.filter.weigh(|p| {
+            let at_observer = p.instances[obs_instance].pose * observer_to_t;
+            let at_seen = p.instances[seen_instance].pose * seen_to_t;
+            let predicted = at_observer.between(&at_seen);
+            let (dx, dy) = (predicted.x - measured.x, predicted.y - measured.y);
+            let dth = crate::geometry::normalize_angle(predicted.theta - measured.theta);
+            -0.5 * scale * ((dx * dx + dy * dy) / (sxy * sxy) + dth * dth / (sth * sth))
+        });
+        true
     }
 
     /// Retries the joins that waited for the observed robot's scans around their

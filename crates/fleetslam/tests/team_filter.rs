@@ -203,6 +203,23 @@ fn virtual_mode_joins_c_through_bs_acausal_instance_and_maps_every_scan() {
 }
 
 #[test]
+fn later_encounters_weigh_the_particles_when_asked() {
+    let mut config = Config::default();
+    config.filter.particles = 20;
+    config.team.encounter_updates = true;
+    let mut mapper = TeamMapper::new(team(), spec(), config).unwrap();
+    while !mapper.done() {
+        mapper.step(50);
+    }
+    let outcomes: Vec<Outcome> = mapper.encounters().iter().map(|e| e.outcome).collect();
+    // a's second sighting of b (both in the map, both at 25 s) is now a measurement.
+    assert_eq!(outcomes, vec![Outcome::Joined, Outcome::Weighed, Outcome::Joined]);
+    for (r, name) in ["a", "b", "c"].iter().enumerate() {
+        assert!(worst_error(&mapper, r, name) < 0.35, "{name}");
+    }
+}
+
+#[test]
 fn join_mode_drops_the_data_before_each_join() {
     let mapper = run(TeamMode::Join, team());
     let reports = mapper.reports();

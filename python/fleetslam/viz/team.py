@@ -42,7 +42,7 @@ ESTIMATE_WALL_COLOR = "#D55E00"
 TRUE_WALL_GREY = 0.45  # true occupied cells under an estimate: mid grey, not black
 PATH_KINDS = ("causal", "acausal")
 PATH_STYLES = {"causal": "-", "acausal": "--"}
-OUTCOMES = ("joined", "ignored", "unused")
+OUTCOMES = ("joined", "ignored", "weighed", "unused")
 MAX_ROW_INCHES = 16.0
 
 
@@ -231,7 +231,8 @@ def plot_encounter_diagram(
         x = float(encounter["stamp"]) - t0
         ys = [row[observer], row[observed]]
         joined = outcome == "joined"
-        style = {"joined": ("-", "black", 1.4), "ignored": ("-", "0.45", 0.8), "unused": (":", "0.45", 0.8)}[outcome]
+        style = {"joined": ("-", "black", 1.4), "ignored": ("-", "0.45", 0.8), "weighed": ("-", "#0072B2", 0.8),
+                 "unused": (":", "0.45", 0.8)}[outcome]
         ax.plot([x, x], ys, style[0], color=style[1], linewidth=style[2], zorder=3)
         ax.plot([x, x], ys, "o", markersize=7 if joined else 4,
                 markerfacecolor="0.35" if joined else "white", markeredgecolor=style[1],
@@ -254,8 +255,11 @@ def plot_encounter_diagram(
         Line2D([], [], color="0.45", linewidth=0.8, marker="o", markersize=4, markerfacecolor="white", label="ignored"),
         Line2D([], [], color="0.45", linewidth=0.8, linestyle=":", marker="o", markersize=4, markerfacecolor="white", label="unused"),
     ]
+    if any(str(e["outcome"]) == "weighed" for e in encounters):
+        legend.append(Line2D([], [], color="#0072B2", linewidth=0.8, marker="o", markersize=4, markerfacecolor="white",
+                             label="weighed the particles"))
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.32 if len(names) < 4 else -0.18),
-              ncol=5, fontsize=7, frameon=False)
+              ncol=len(legend), fontsize=7, frameon=False)
     return save_figure(fig, png_path, dpi)
 
 

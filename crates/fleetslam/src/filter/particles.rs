@@ -133,23 +133,7 @@ impl ParticleFilter {
             p.log_weight += log_likelihood;
         });
 
-        // Resample only when the weights have degenerated.
-        let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
-        let weights = normalized_weights(&log_weights);
-        let ess = effective_sample_size(&weights);
-        self.stats.last_effective_sample_size = ess;
-        if ess < self.resample_threshold * self.particles.len() as f64 {
-            let parents = systematic(&weights, &mut stream(seed, step, RESAMPLE_LANE));
-            self.particles = parents
-                .iter()
-                .map(|&k| Particle { log_weight: 0.0, ..self.particles[k].clone() })
-                .collect();
-            self.stats.resamples += 1;
-        } else {
-            for (p, w) in self.particles.iter_mut().zip(&weights) {
-                p.log_weight = w.ln();
-            }
-        }
+        self.resample_if_degenerate(step);
 
         // Map update M and the path.
         let grid = &self.grid;
@@ -160,6 +144,39 @@ impl ParticleFilter {
             let masked = teammates.mask(&p.instances, instance, &pose, scan);
             integrate_scan(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan));
         });
+    }
+
+    /// Adds `log_likelihood(particle)` to every particle's log weight (a measurement
+    /// that is not a scan, such as a later encounter between two robots in the map),
+    /// then resamples if the weights have degenerated.
+    pub fn weigh(&mut self, log_likelihood: impl Fn(&Particle) -> f64) {
+        let step = self.step;
+        self.step += 1;
+        for p in &mut self.particles {
+            p.log_weight += log_likelihood(p);
+        }
+        self.resample_if_degenerate(step);
+    }
+
+    /// Resamples (systematic) when the effective sample size is below the threshold,
+    /// else normalises the weights.
+    fn resample_if_degenerate(&mut self, step: u64) {
+        let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
+        let weights = normalized_weights(&log_weights);
+        let ess = effective_sample_size(&weights);
+        self.stats.last_effective_sample_size = ess;
+        if ess < self.resample_threshold * self.particles.len() as f64 {
+            let parents = systematic(&weights, &mut stream(self.seed, step, RESAMPLE_LANE));
+            self.particles = parents
+                .iter()
+                .map(|&k| Particle { log_weight: 0.0, ..self.particles[k].clone() })
+                .collect();
+            self.stats.resamples += 1;
+        } else {
+            for (p, w) in self.particles.iter_mut().zip(&weights) {
+                p.log_weight = w.ln();
+            }
+        }
     }
 
     /// Index of the particle with the highest weight (the first, on ties).
