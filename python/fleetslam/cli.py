@@ -43,6 +43,7 @@ def _cmd_lodo(args: argparse.Namespace) -> int:
 def _map_like(args: argparse.Namespace, command: str) -> int:
     from fleetslam import _native
     from fleetslam.config import load_config
+    from fleetslam.io import FormatError
     from fleetslam.pipeline import LODOMETRY_ONLY, run_map
 
     particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
@@ -64,9 +65,10 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
             overrides = LODOMETRY_ONLY
         config = load_config(args.config, overrides)
         result = run_map(
-            args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False)
+            args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False),
+            scan_topic=getattr(args, "scan_topic", None), odom_topic=getattr(args, "odom_topic", None),
         )
-    except (_native.LogFormatError, _native.ConfigError) as e:
+    except (_native.LogFormatError, _native.ConfigError, FormatError) as e:
         return _error(str(e))
     except OSError as e:
         return _error(f"{e.filename or args.log}: {e.strerror or e}" if e.filename else str(e))
@@ -225,9 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("map", help="map one robot's laser log (CARMEN .clf/.log, optionally .gz)")
-    p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log; without it, the built-in example log (written to OUTDIR/example.clf)")
+    p = sub.add_parser("map", help="map one robot's laser log (CARMEN .clf/.log, optionally .gz, or a ROS 1/2 bag)")
+    p.add_argument("log", type=Path, metavar="LOG", nargs="?", help="the log or bag (.bag, .mcap, .db3, a ROS 2 bag folder); "
+                   "without it, the built-in example log (written to OUTDIR/example.clf)")
     _add_filter_options(p)
+    p.add_argument("--scan-topic", metavar="TOPIC", help="a bag's sensor_msgs/LaserScan topic (default: the only one)")
+    p.add_argument("--odom-topic", metavar="TOPIC", help="a bag's nav_msgs/Odometry topic, or a TF topic (default: the only "
+                   "Odometry topic, else the odom->base transforms on /tf)")
     p.add_argument("--drift-figure", action="store_true", help="also write drift.png: odometry's and lodometry's short-interval error against the result (the paper's Fig. 9)")
     p.set_defaults(func=_cmd_map)
 

@@ -17,6 +17,7 @@ import numpy as np
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
 from fleetslam.io import write_map, write_tum
+from fleetslam.io.bags import read_input
 from fleetslam.viz import MapPath, plot_drift, plot_map
 
 #: Scans handed to the engine per call: small enough for a smooth progress bar and a
@@ -84,14 +85,17 @@ def run_map(
     progress: bool = True,
     command: str = "map",
     drift_figure: bool = False,
+    scan_topic: Optional[str] = None,
+    odom_topic: Optional[str] = None,
 ) -> MapResult:
-    """Maps one log and writes the map, the trajectory, a picture and run.json; with
-    `drift_figure`, also drift.png (odometry and lodometry against the result)."""
+    """Maps one log (CARMEN, or a ROS bag: `scan_topic` / `odom_topic` pick its topics)
+    and writes the map, the trajectory, a picture and run.json; with `drift_figure`,
+    also drift.png (odometry and lodometry against the result)."""
     t_start = time.perf_counter()
     cpu_start = time.process_time()
 
     # Read the log and set up the filter.
-    log = _native.read_carmen(log_path)
+    log = read_input(log_path, scan_topic, odom_topic)
     t_read = time.perf_counter()
     mapper = _native.Mapper(log, config_toml)
     config = parse_toml(mapper.config_toml)

@@ -7,7 +7,8 @@
 use fleetslam::config::Config;
 use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog};
 use fleetslam::slam::{SingleRobotMapper, SlamError};
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use fleetslam::io::arrays::LogArrays;
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -107,6 +108,55 @@ fn read_carmen(py: Python<'_>, path: PathBuf) -> PyResult<PyCarmenLog> {
             fleetslam::io::carmen::ParseError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
             e => LogFormatError::new_err(e.to_string()),
         })?;
+    Ok(PyCarmenLog { inner: Arc::new(log) })
+}
+
+fn poses_from_array(poses: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<fleetslam::Pose2>> {
+    let a = poses.as_array();
+    if a.ncols() != 3 && a.nrows() > 0 {
+        return Err(LogFormatError::new_err(format!("{name} must be (N, 3) (x, y, theta), got {:?}", a.shape())));
+    }
+    Ok(a.rows().into_iter().map(|r| fleetslam::Pose2 { x: r[0], y: r[1], theta: r[2] }).collect())
+}
+
+/// A CarmenLog from arrays (a ROS bag's scans and odometry, say): scans get no
+/// odometry of their own, so the ODOM records are interpolated at their stamps.
+#[pyfunction]
+#[pyo3(signature = (source, scan_stamps, ranges, angle_min, angle_increment, max_range, robot_from_laser,
+                    odom_stamps, odom_poses, detection_stamps = None, detection_names = None, detection_poses = None))]
+#[allow(clippy::too_many_arguments)]
+fn log_from_arrays(
+    source: &str,
+    scan_stamps: PyReadonlyArray1<'_, f64>,
+    ranges: Vec<PyReadonlyArray1<'_, f32>>,
+    angle_min: PyReadonlyArray1<'_, f64>,
+    angle_increment: PyReadonlyArray1<'_, f64>,
+    max_range: PyReadonlyArray1<'_, f64>,
+    robot_from_laser: (f64, f64, f64),
+    odom_stamps: PyReadonlyArray1<'_, f64>,
+    odom_poses: PyReadonlyArray2<'_, f64>,
+    detection_stamps: Option<PyReadonlyArray1<'_, f64>>,
+    detection_names: Option<Vec<String>>,
+    detection_poses: Option<PyReadonlyArray2<'_, f64>>,
+) -> PyResult<PyCarmenLog> {
+    let (x, y, theta) = robot_from_laser;
+    let arrays = LogArrays {
+        scan_stamps_secs: scan_stamps.as_array().to_vec(),
+        ranges_m: ranges.iter().map(|r| r.as_array().to_vec()).collect(),
+        angle_min_rad: angle_min.as_array().to_vec(),
+        angle_increment_rad: angle_increment.as_array().to_vec(),
+        max_range_m: max_range.as_array().to_vec(),
+        robot_from_laser: fleetslam::Pose2 { x, y, theta },
+        odom_stamps_secs: odom_stamps.as_array().to_vec(),
+        odom_poses: poses_from_array(&odom_poses, "odom_poses")?,
+        detection_stamps_secs: detection_stamps.map(|a| a.as_array().to_vec()).unwrap_or_default(),
+        detection_names: detection_names.unwrap_or_default(),
+        detection_poses: match detection_poses {
+            Some(p) => poses_from_array(&p, "detection_poses")?,
+            None => Vec::new(),
+        },
+    };
+    let log = CarmenLog::from_arrays(source, arrays).map_err(|e| LogFormatError::new_err(e.to_string()))?;
     Ok(PyCarmenLog { inner: Arc::new(log) })
 }
 
@@ -224,6 +274,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(read_carmen, m)?)?;
+    m.add_function(wrap_pyfunction!(log_from_arrays, m)?)?;
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;
     team::register(m)?;

@@ -118,6 +118,9 @@ pub enum ParseError {
     Field { path: String, line: usize, message_type: String, field: String, message: String },
     #[error("{path}: {message}")]
     Empty { path: String, message: String },
+    /// Records given as arrays (see [`CarmenLog::from_arrays`]) that cannot be used.
+    #[error("{path}: {message}")]
+    Invalid { path: String, message: String },
 }
 
 impl ParseError {

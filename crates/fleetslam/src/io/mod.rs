@@ -1,1 +1,2 @@
+pub mod arrays;
 pub mod carmen;

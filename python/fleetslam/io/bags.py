@@ -1,0 +1,230 @@
+"""ROS bags in: one robot's scans and odometry from a ROS 1 bag (``.bag``) or a ROS 2
+bag (a folder with ``metadata.yaml`` and sqlite3 ``.db3`` or ``.mcap`` storage, or a
+bare ``.mcap`` file), read with ``rosbags`` (no ROS install).
+
+What is read:
+
+- scans: ``sensor_msgs/msg/LaserScan``, stamped by their header stamp; readings below
+  ``range_min`` and non-finite ones are no-returns, and so are readings at or beyond
+  ``range_max`` (the engine's max range). Scans are taken in the order they were
+  taken: a ROS 1 bag's ``header.seq`` where it numbers them uniquely, else the bag's
+  record order (stamps can jitter: Intel's by up to 0.9 s, so sorting by stamp
+  would shuffle its scans).
+- odometry: ``nav_msgs/msg/Odometry`` (header stamp, ``pose.pose``), or, when the bag
+  has no Odometry topic, the ``/tf`` transforms from an odometry frame to the robot's
+  base frame. The engine interpolates it at each scan's stamp.
+- the laser's mount pose: ``/tf_static`` from the base frame to the scan's
+  ``header.frame_id`` (chains are composed), projected to the plane; identity if absent.
+
+Topics are found automatically when unambiguous (exactly one LaserScan topic; one
+Odometry topic, else TF); ``scan_topic`` / ``odom_topic`` override. Every problem is a
+:class:`~fleetslam.io.FormatError` that names the bag.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from fleetslam.io import FormatError, PathLike
+
+SCAN_TYPE = "sensor_msgs/msg/LaserScan"
+ODOM_TYPE = "nav_msgs/msg/Odometry"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+def is_bag(path: PathLike) -> bool:
+    """A ROS 1 bag, a ROS 2 bag folder (metadata.yaml), or a bare .mcap/.db3 file."""
+    p = Path(path)
+    return p.suffix.lower() in BAG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file())
+
+
+def _stamp_secs(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _frame(name: str) -> str:
+    return name.lstrip("/")
+
+
+def _compose(a: Tuple[float, float, float], b: Tuple[float, float, float]) -> Tuple[float, float, float]:
+    """a_from_c = a_from_b * b_from_c, in SE(2)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def _open(path: Path):
+    from rosbags.highlevel import AnyReader
+
+    if not path.exists():
+        raise FileNotFoundError(2, "No such file or directory", os.fspath(path))
+    # A .db3/.mcap file inside a bag folder: read the folder (its metadata.yaml).
+    if path.is_file() and path.suffix.lower() in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
+        path = path.parent
+    return AnyReader([path])
+
+
+def _topics_line(connections) -> str:
+    seen = sorted({(c.topic, c.msgtype) for c in connections})
+    return ", ".join(f"{t} ({m})" for t, m in seen) or "none"
+
+
+def _pick(bag: Path, connections, msgtype: str, topic: Optional[str], what: str, flag: str) -> Optional[str]:
+    """The topic of `msgtype` to read: `topic` if given (checked), else the only one;
+    None if there is none and `topic` was not given."""
+    candidates = sorted({c.topic for c in connections if c.msgtype == msgtype})
+    if topic is not None:
+        types = {c.msgtype for c in connections if c.topic == topic}
+        if not types:
+            raise FormatError(bag, f"{flag} {topic}: no such topic (topics: {_topics_line(connections)})")
+        if msgtype not in types:
+            raise FormatError(bag, f"{flag} {topic}: is {', '.join(sorted(types))}, not {msgtype} (candidates: {', '.join(candidates) or 'none'})")
+        return topic
+    if len(candidates) > 1:
+        raise FormatError(bag, f"{len(candidates)} {what} topics ({', '.join(candidates)}): pick one with {flag}")
+    return candidates[0] if candidates else None
+
+
+def _tf_edges(reader, connections) -> Dict[Tuple[str, str], List[Tuple[float, Tuple[float, float, float]]]]:
+    """(parent, child) -> [(stamp, parent_from_child)] of every transform on the topics."""
+    edges: Dict[Tuple[str, str], list] = {}
+    for conn, _, raw in reader.messages(connections=connections):
+        msg = reader.deserialize(raw, conn.msgtype)
+        for tf in msg.transforms:
+            t, q = tf.transform.translation, tf.transform.rotation
+            key = (_frame(tf.header.frame_id), _frame(tf.child_frame_id))
+            edges.setdefault(key, []).append((_stamp_secs(tf.header.stamp), (t.x, t.y, _yaw(q))))
+    return edges
+
+
+def _mount(static: Dict[Tuple[str, str], list], laser_frame: str, base_frame: Optional[str]) -> Tuple[float, float, float]:
+    """base_from_laser from the static transforms: walk up from the laser frame (to
+    `base_frame` if known, else to the top of the chain); identity if none."""
+    parent_of = {child: (parent, v[-1][1]) for (parent, child), v in static.items()}
+    frame, base_from_laser, hops = laser_frame, (0.0, 0.0, 0.0), 0
+    while frame != base_frame and frame in parent_of and hops < 32:
+        parent, parent_from_frame = parent_of[frame]
+        base_from_laser = _compose(parent_from_frame, base_from_laser)
+        frame, hops = parent, hops + 1
+    if base_frame is not None and frame != base_frame:
+        return (0.0, 0.0, 0.0)  # the laser frame is not below the base frame
+    return base_from_laser
+
+
+def read_bag_arrays(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None) -> dict:
+    """The scans, odometry and laser mount of one robot in a bag, as arrays (the
+    keyword arguments of ``_native.log_from_arrays``, less ``source``)."""
+    bag = Path(path)
+    try:
+        reader = _open(bag)
+        reader.open()
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError):
+        raise
+    except Exception as e:  # rosbags raises its own errors, and others on garbage
+        raise FormatError(bag, f"not a readable ROS bag: {e}") from None
+    try:
+        return _read(bag, reader, scan_topic, odom_topic)
+    except FormatError:
+        raise
+    except Exception as e:
+        raise FormatError(bag, f"cannot read the bag: {type(e).__name__}: {e}") from None
+    finally:
+        reader.close()
+
+
+def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str]) -> dict:
+    conns = reader.connections
+    scan_topic = _pick(bag, conns, SCAN_TYPE, scan_topic, "LaserScan", "--scan-topic")
+    if scan_topic is None:
+        raise FormatError(bag, f"no {SCAN_TYPE} topic (topics: {_topics_line(conns)})")
+    odom_from_tf = odom_topic is not None and any(c.topic == odom_topic and c.msgtype == TF_TYPE for c in conns)
+    if not odom_from_tf:
+        odom_topic = _pick(bag, conns, ODOM_TYPE, odom_topic, "Odometry", "--odom-topic")
+    if odom_topic is None:
+        odom_topic = "/tf" if any(c.topic == "/tf" and c.msgtype == TF_TYPE for c in conns) else None
+        odom_from_tf = odom_topic is not None
+    if odom_topic is None:
+        raise FormatError(bag, f"no odometry: no {ODOM_TYPE} topic and no /tf (topics: {_topics_line(conns)})")
+
+    # Scans, by header stamp.
+    stamps, ranges, angle_min, angle_inc, max_range, seqs = [], [], [], [], [], []
+    laser_frame = None
+    for conn, _, raw in reader.messages(connections=[c for c in conns if c.topic == scan_topic]):
+        msg = reader.deserialize(raw, conn.msgtype)
+        if not reader.is2:
+            seqs.append(struct.unpack_from("<I", raw, 0)[0])  # ROS 1 Header: seq comes first
+        r = np.asarray(msg.ranges, dtype=np.float32).copy()
+        r[~(r >= msg.range_min)] = np.nan  # below range_min (or NaN): no return
+        stamps.append(_stamp_secs(msg.header.stamp))
+        ranges.append(r)
+        angle_min.append(msg.angle_min)
+        angle_inc.append(msg.angle_increment)
+        max_range.append(msg.range_max)
+        laser_frame = laser_frame or _frame(msg.header.frame_id)
+
+    # Odometry: Odometry messages, or the odom -> base transforms on /tf.
+    odom_stamps, odom_poses, base_frame = [], [], None
+    odom_conns = [c for c in conns if c.topic == odom_topic]
+    if not odom_from_tf:
+        for conn, _, raw in reader.messages(connections=odom_conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            p = msg.pose.pose
+            odom_stamps.append(_stamp_secs(msg.header.stamp))
+            odom_poses.append((p.position.x, p.position.y, _yaw(p.orientation)))
+            base_frame = base_frame or _frame(msg.child_frame_id) or None
+    else:
+        edges = _tf_edges(reader, odom_conns)
+        odom_edges = [k for k in edges if "odom" in k[0] and k[1] != laser_frame]
+        if len(odom_edges) != 1:
+            pairs = ", ".join(f"{p}->{c}" for p, c in sorted(edges)) or "none"
+            raise FormatError(bag, f"{odom_topic}: {'no' if not odom_edges else len(odom_edges)} odom->base transforms "
+                                   f"to take as odometry (transforms: {pairs}); name an Odometry topic with --odom-topic")
+        base_frame = odom_edges[0][1]
+        for stamp, pose in edges[odom_edges[0]]:
+            odom_stamps.append(stamp)
+            odom_poses.append(pose)
+
+    static_conns = [c for c in conns if c.topic == "/tf_static" and c.msgtype == TF_TYPE]
+    mount = _mount(_tf_edges(reader, static_conns), laser_frame or "", base_frame) if static_conns else (0.0, 0.0, 0.0)
+
+    unique_seqs = len(seqs) == len(stamps) and len(set(seqs)) == len(seqs)
+    order = np.argsort(np.asarray(seqs), kind="stable") if unique_seqs else np.arange(len(stamps))
+    odom_order = np.argsort(np.asarray(odom_stamps, dtype=np.float64), kind="stable")
+    return dict(
+        scan_stamps=np.asarray(stamps, dtype=np.float64)[order],
+        ranges=[ranges[i] for i in order],
+        angle_min=np.asarray(angle_min, dtype=np.float64)[order],
+        angle_increment=np.asarray(angle_inc, dtype=np.float64)[order],
+        max_range=np.asarray(max_range, dtype=np.float64)[order],
+        robot_from_laser=tuple(float(v) for v in mount),
+        odom_stamps=np.asarray(odom_stamps, dtype=np.float64)[odom_order],
+        odom_poses=np.asarray(odom_poses, dtype=np.float64).reshape(-1, 3)[odom_order],
+    )
+
+
+def read_bag(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
+    """One robot's bag as the engine's ``CarmenLog`` (the class ``read_carmen`` returns)."""
+    from fleetslam import _native
+
+    return _native.log_from_arrays(os.fspath(path), **read_bag_arrays(path, scan_topic, odom_topic))
+
+
+def read_input(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
+    """A CARMEN log or a ROS bag, by its suffix (or a bag folder's metadata.yaml)."""
+    from fleetslam import _native
+
+    if is_bag(path):
+        return read_bag(path, scan_topic, odom_topic)
+    if scan_topic is not None or odom_topic is not None:
+        raise FormatError(path, "--scan-topic and --odom-topic apply to ROS bags (.bag, .mcap, .db3, or a bag folder)")
+    return _native.read_carmen(path)
