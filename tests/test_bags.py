@@ -189,3 +189,27 @@ def test_intel_bag_maps_like_the_log(tmp_path):
         assert main(["map", str(path), "-o", str(tmp_path / name), "-q"]) == 0
         errors[name] = relation_error(tmp_path / name / "trajectory.tum", relations)
     assert abs(errors["bag"] - errors["log"]) < 0.01, errors
+
+
+def test_bag_out_reads_back(room, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from fleetslam.io import read_map
+
+    out, mcap = tmp_path / "out", tmp_path / "result.mcap"
+    assert main(["map", str(room), "-o", str(out), "--particles", "5", "-q", "--bag-out", str(mcap)]) == 0
+    prob, resolution_m, origin_xy = read_map(out / "map.yaml")[:3]
+    stamps, poses = read_tum(out / "trajectory.tum")
+    seen = {}
+    with AnyReader([mcap]) as reader:
+        for conn, _, raw in reader.messages():
+            seen[conn.topic] = (conn.msgtype, reader.deserialize(raw, conn.msgtype))
+    assert {t: m for t, (m, _) in seen.items()} == {"/map": "nav_msgs/msg/OccupancyGrid", "/path": "nav_msgs/msg/Path"}
+    grid, path = seen["/map"][1], seen["/path"][1]
+    assert grid.header.frame_id == "map" and (grid.info.height, grid.info.width) == prob.shape
+    assert abs(grid.info.resolution - resolution_m) < 1e-6
+    cells = grid.data.reshape(prob.shape)
+    assert set(np.unique(cells)) <= set(range(-1, 101)) and (cells == -1).any() and (cells > 50).any() and (cells == 0).sum() > 0
+    assert len(path.poses) == len(stamps)
+    end = path.poses[-1].pose.position
+    assert abs(end.x - poses[-1, 0]) < 1e-5 and abs(end.y - poses[-1, 1]) < 1e-5  # TUM keeps 6 decimals

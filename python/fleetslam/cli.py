@@ -67,6 +67,7 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
         result = run_map(
             args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False),
             scan_topic=getattr(args, "scan_topic", None), odom_topic=getattr(args, "odom_topic", None),
+            bag_out=getattr(args, "bag_out", None),
         )
     except (_native.LogFormatError, _native.ConfigError, FormatError) as e:
         return _error(str(e))
@@ -234,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scan-topic", metavar="TOPIC", help="a bag's sensor_msgs/LaserScan topic (default: the only one)")
     p.add_argument("--odom-topic", metavar="TOPIC", help="a bag's nav_msgs/Odometry topic, or a TF topic (default: the only "
                    "Odometry topic, else the odom->base transforms on /tf)")
+    p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="also write the map (nav_msgs/OccupancyGrid on /map) and "
+                   "the path (nav_msgs/Path on /path) to a ROS 2 MCAP file, for Foxglove or RViz")
     p.add_argument("--drift-figure", action="store_true", help="also write drift.png: odometry's and lodometry's short-interval error against the result (the paper's Fig. 9)")
     p.set_defaults(func=_cmd_map)
 

@@ -87,6 +87,7 @@ def run_map(
     drift_figure: bool = False,
     scan_topic: Optional[str] = None,
     odom_topic: Optional[str] = None,
+    bag_out: Optional[Path] = None,
 ) -> MapResult:
     """Maps one log (CARMEN, or a ROS bag: `scan_topic` / `odom_topic` pick its topics)
     and writes the map, the trajectory, a picture and run.json; with `drift_figure`,
@@ -132,6 +133,11 @@ def run_map(
         + ("lodometry alone" if command == "lodo" else f"{config['filter']['particles']} particles"),
     )
     outputs = ["config.toml", "trajectory.tum", "map.pgm", "map.yaml", "map.png", "run.json"]
+    if bag_out is not None:
+        from fleetslam.io.bags import write_results_mcap
+
+        write_results_mcap(bag_out, prob, resolution_m, origin_xy, {"/path": (stamps, poses)})
+        outputs.append(os.fspath(bag_out))
     if drift_figure and len(poses) > 1:
         laser_id = config["input"]["laser_id"]
         estimates = {"odometry": log.scan_odometry(laser_id)[: len(poses)]}

@@ -228,3 +228,61 @@ def read_input(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Opt
     if scan_topic is not None or odom_topic is not None:
         raise FormatError(path, "--scan-topic and --odom-topic apply to ROS bags (.bag, .mcap, .db3, or a bag folder)")
     return _native.read_carmen(path)
+
+
+def write_results_mcap(
+    out: PathLike,
+    prob: np.ndarray,
+    resolution_m: float,
+    origin_xy: Tuple[float, float],
+    paths: Dict[str, Tuple[np.ndarray, np.ndarray]],
+) -> Path:
+    """Writes a run's results as one ROS 2 MCAP file (CDR): the map as
+    ``nav_msgs/msg/OccupancyGrid`` on ``/map`` (frame ``map``; occupancy 0-100, -1
+    unknown, row 0 the lowest y as ROS wants), and each path as ``nav_msgs/msg/Path``
+    on ``topic`` for every ``topic -> (stamps, poses)`` of `paths`."""
+    import shutil
+    import tempfile
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    out = Path(out)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+
+    def stamp(t: float):
+        sec = int(math.floor(t))
+        return T["builtin_interfaces/msg/Time"](sec=sec, nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
+
+    def pose(x: float, y: float, theta: float):
+        return T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)))
+
+    last = max((float(s[-1]) for s, _ in paths.values() if len(s)), default=0.0)
+    h, w = prob.shape
+    data = np.where(np.isnan(prob), -1, np.rint(np.nan_to_num(prob) * 100)).astype(np.int8).ravel()
+    grid = T["nav_msgs/msg/OccupancyGrid"](
+        header=T["std_msgs/msg/Header"](stamp=stamp(last), frame_id="map"),
+        info=T["nav_msgs/msg/MapMetaData"](map_load_time=stamp(last), resolution=float(resolution_m), width=w, height=h,
+                                           origin=pose(origin_xy[0], origin_xy[1], 0.0)),
+        data=data)
+    tmp = Path(tempfile.mkdtemp(prefix=".bag-out-", dir=out.parent if out.parent.exists() else None))
+    try:
+        bag_dir = tmp / "bag"
+        with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+            conn = writer.add_connection("/map", "nav_msgs/msg/OccupancyGrid", typestore=ts)
+            writer.write(conn, int(last * 1e9), ts.serialize_cdr(grid, "nav_msgs/msg/OccupancyGrid"))
+            for topic, (stamps, poses) in paths.items():
+                msg = T["nav_msgs/msg/Path"](
+                    header=T["std_msgs/msg/Header"](stamp=stamp(last), frame_id="map"),
+                    poses=[T["geometry_msgs/msg/PoseStamped"](header=T["std_msgs/msg/Header"](stamp=stamp(t), frame_id="map"),
+                                                              pose=pose(*p)) for t, p in zip(stamps, poses)])
+                conn = writer.add_connection(topic, "nav_msgs/msg/Path", typestore=ts)
+                writer.write(conn, int(last * 1e9), ts.serialize_cdr(msg, "nav_msgs/msg/Path"))
+        files = list(bag_dir.glob("*.mcap"))
+        shutil.move(os.fspath(files[0]), os.fspath(out))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
