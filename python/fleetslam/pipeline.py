@@ -17,6 +17,7 @@ import numpy as np
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
 from fleetslam.io import write_map, write_tum
+from fleetslam.io.bags import read_input
 from fleetslam.viz import MapPath, plot_drift, plot_map
 
 #: Scans handed to the engine per call: small enough for a smooth progress bar and a
@@ -84,14 +85,18 @@ def run_map(
     progress: bool = True,
     command: str = "map",
     drift_figure: bool = False,
+    scan_topic: Optional[str] = None,
+    odom_topic: Optional[str] = None,
+    bag_out: Optional[Path] = None,
 ) -> MapResult:
-    """Maps one log and writes the map, the trajectory, a picture and run.json; with
-    `drift_figure`, also drift.png (odometry and lodometry against the result)."""
+    """Maps one log (CARMEN, or a ROS bag: `scan_topic` / `odom_topic` pick its topics)
+    and writes the map, the trajectory, a picture and run.json; with `drift_figure`,
+    also drift.png (odometry and lodometry against the result)."""
     t_start = time.perf_counter()
     cpu_start = time.process_time()
 
     # Read the log and set up the filter.
-    log = _native.read_carmen(log_path)
+    log = read_input(log_path, scan_topic, odom_topic)
     t_read = time.perf_counter()
     mapper = _native.Mapper(log, config_toml)
     config = parse_toml(mapper.config_toml)
@@ -128,6 +133,11 @@ def run_map(
         + ("lodometry alone" if command == "lodo" else f"{config['filter']['particles']} particles"),
     )
     outputs = ["config.toml", "trajectory.tum", "map.pgm", "map.yaml", "map.png", "run.json"]
+    if bag_out is not None:
+        from fleetslam.io.bags import write_results_mcap
+
+        write_results_mcap(bag_out, prob, resolution_m, origin_xy, {"/path": (stamps, poses)})
+        outputs.append(os.fspath(bag_out))
     if drift_figure and len(poses) > 1:
         laser_id = config["input"]["laser_id"]
         estimates = {"odometry": log.scan_odometry(laser_id)[: len(poses)]}
