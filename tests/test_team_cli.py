@@ -142,6 +142,16 @@ def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
     assert not run["robots"]["b"]["joined"] and not (tmp_path / "o1" / "trajectories" / "b.tum").exists()
     assert any("zed" in w for w in run["warnings"])
 
+    # Many bad lines: a few are printed, all are in run.json.
+    many = write_team(tmp_path / "many", observed="zed")
+    with open(many / "a.clf", "a") as f:
+        for k in range(7):
+            f.write(f"ROBOTSEEN ghost{k} 1.0 0.0 0.0 {1001.0 + k:.6f} nohost {1001.0 + k:.6f}\n")
+    r = run_cli("team", str(many), "-o", str(tmp_path / "o5"), "--particles", "5")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("warning:") == 5 and "... and 3 more warnings (all in run.json)" in r.stderr, r.stderr
+    assert len(json.loads((tmp_path / "o5" / "run.json").read_text())["warnings"]) == 8
+
     # One log: single-robot mapping, said so.
     single = tmp_path / "single"
     single.mkdir()

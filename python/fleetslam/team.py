@@ -38,6 +38,9 @@ CHUNK_EVENTS = 200
 
 LOG_SUFFIXES = (".clf.gz", ".clf")
 
+#: Warnings printed in the summary; run.json has them all.
+MAX_PRINTED_WARNINGS = 5
+
 TEAM_KEYS = {"origin", "robot_radius_m", "detector", "initial_poses"}
 DETECTOR_KEYS = {"range_m", "sigma_xy_m", "sigma_theta_rad"}
 
@@ -342,6 +345,8 @@ def print_summary(result: MapResult, file=sys.stderr) -> None:
             print(f"  {name}: joined ({how}); {r['scans_in_map']}/{r['scans']} scans in the map ({share:.0f}%)", file=file)
         else:
             print(f"  {name}: never joined (no usable encounter with a robot in the map); its data is not in the map", file=file)
-    for w in s["warnings"]:
+    for w in s["warnings"][:MAX_PRINTED_WARNINGS]:
         print(f"  warning: {w}", file=file)
+    if len(s["warnings"]) > MAX_PRINTED_WARNINGS:
+        print(f"  ... and {len(s['warnings']) - MAX_PRINTED_WARNINGS} more warnings (all in run.json)", file=file)
     print(f"outputs in {result.outdir}/: {' '.join(s['outputs'])}", file=file)
