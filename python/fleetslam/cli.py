@@ -103,7 +103,7 @@ def _cmd_team(args: argparse.Namespace) -> int:
         config = load_config(args.config, overrides)
         if not args.quiet and len(team.logs) == 1:
             print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
-        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps)
+        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out)
     except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
         return _error(str(e))
     except OSError as e:
@@ -252,6 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "
                    "or joins plus acausal virtual robots (default: [team] mode, virtual)")
     p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
+    p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="also write the combined map (/map), each joined robot's "
+                   "path (/<robot>/path) and the map -> <robot>/odom transforms (/tf_static) to a ROS 2 MCAP file")
     p.set_defaults(func=_cmd_team)
 
     p = sub.add_parser("demo", help="simulate the built-in 4-robot team, map it, score it, and write a report")

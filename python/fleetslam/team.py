@@ -165,6 +165,7 @@ def run_team(
     config_toml: str,
     progress: bool = True,
     robot_maps: bool = False,
+    bag_out: Optional[Path] = None,
 ) -> MapResult:
     """Runs the team filter over a team dataset and writes its outputs to `outdir`."""
     from fleetslam.viz.team import plot_encounter_diagram, plot_robot_maps, plot_team_map, robot_colors
@@ -250,6 +251,9 @@ def run_team(
         colors=colors,
     )
     outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
+    if bag_out is not None:
+        _write_team_mcap(bag_out, mapper, dict(logs), reports, config["input"]["laser_id"], prob, resolution_m, origin_xy)
+        outputs.append(os.fspath(bag_out))
 
     if robot_maps and not interrupted:
         own = []
@@ -323,6 +327,37 @@ def run_team(
     }
     (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)
+
+
+def _write_team_mcap(out: Path, mapper, logs, reports, laser_id: int, prob, resolution_m, origin_xy) -> None:
+    """--bag-out: the map, each joined robot's path on /<robot>/path, and on /tf_static
+    map -> <robot>/odom = pose_in_map(last scan) * odom_pose(last scan)^-1."""
+    from fleetslam.io.bags import write_results_mcap
+
+    paths, transforms = {}, {}
+    for r, report in enumerate(reports):
+        if not report["joined"]:
+            continue
+        name = report["name"]
+        stamps, poses = mapper.trajectory(r)
+        if not len(stamps):
+            continue
+        paths[f"/{name}/path"] = (stamps, poses)
+        log = logs[name]
+        scan_stamps, odom = log.scan_stamps(laser_id), log.scan_odometry(laser_id)
+        k = int(np.argmin(np.abs(scan_stamps - stamps[-1])))
+        transforms[f"{name}/odom"] = map_from_odom(poses[-1], odom[k])
+    write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms)
+
+
+def map_from_odom(pose_in_map, odom_pose) -> Tuple[float, float, float]:
+    """pose_in_map * odom_pose^-1 in SE(2): the transform taking odometry-frame
+    coordinates into the map."""
+    x, y, th = (float(v) for v in pose_in_map)
+    ox, oy, oth = (float(v) for v in odom_pose)
+    t = th - oth
+    c, s = math.cos(t), math.sin(t)
+    return (x - (c * ox - s * oy), y - (s * ox + c * oy), math.atan2(math.sin(t), math.cos(t)))
 
 
 def print_summary(result: MapResult, file=sys.stderr) -> None:

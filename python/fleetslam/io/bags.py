@@ -236,11 +236,14 @@ def write_results_mcap(
     resolution_m: float,
     origin_xy: Tuple[float, float],
     paths: Dict[str, Tuple[np.ndarray, np.ndarray]],
+    transforms: Optional[Dict[str, Tuple[float, float, float]]] = None,
 ) -> Path:
     """Writes a run's results as one ROS 2 MCAP file (CDR): the map as
     ``nav_msgs/msg/OccupancyGrid`` on ``/map`` (frame ``map``; occupancy 0-100, -1
-    unknown, row 0 the lowest y as ROS wants), and each path as ``nav_msgs/msg/Path``
-    on ``topic`` for every ``topic -> (stamps, poses)`` of `paths`."""
+    unknown, row 0 the lowest y as ROS wants), each path as ``nav_msgs/msg/Path``
+    on ``topic`` for every ``topic -> (stamps, poses)`` of `paths`, and, if
+    `transforms` is given, one ``tf2_msgs/msg/TFMessage`` on ``/tf_static`` holding a
+    ``map -> child`` transform (map_from_child, x y theta) for every ``child -> pose``."""
     import shutil
     import tempfile
 
@@ -281,6 +284,15 @@ def write_results_mcap(
                                                               pose=pose(*p)) for t, p in zip(stamps, poses)])
                 conn = writer.add_connection(topic, "nav_msgs/msg/Path", typestore=ts)
                 writer.write(conn, int(last * 1e9), ts.serialize_cdr(msg, "nav_msgs/msg/Path"))
+            if transforms:
+                tfs = [T["geometry_msgs/msg/TransformStamped"](
+                    header=T["std_msgs/msg/Header"](stamp=stamp(last), frame_id="map"), child_frame_id=child,
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=T["geometry_msgs/msg/Vector3"](x=float(x), y=float(y), z=0.0),
+                        rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))))
+                    for child, (x, y, th) in transforms.items()]
+                conn = writer.add_connection("/tf_static", TF_TYPE, typestore=ts)
+                writer.write(conn, int(last * 1e9), ts.serialize_cdr(T[TF_TYPE](transforms=tfs), TF_TYPE))
         files = list(bag_dir.glob("*.mcap"))
         shutil.move(os.fspath(files[0]), os.fspath(out))
     finally:
