@@ -66,3 +66,70 @@ def test_team_bag_out_reads_back(tmp_path):
         assert abs(math.remainder(th - want[2], 2 * math.pi)) < 1e-4
         c, s = math.cos(th), math.sin(th)
         assert np.allclose([x + c * odom[0] - s * odom[1], y + s * odom[0] + c * odom[1]], poses[-1, :2], atol=1e-4)
+
+
+def gaps_m(out_a: Path, out_b: Path, name: str) -> np.ndarray:
+    sa, pa = read_tum(out_a / "trajectories" / f"{name}.tum")
+    sb, pb = read_tum(out_b / "trajectories" / f"{name}.tum")
+    np.testing.assert_allclose(sa, sb, atol=1e-6)
+    return np.hypot(*(pa[:, :2] - pb[:, :2]).T)
+
+
+def joined(out: Path) -> dict:
+    import json
+
+    return {n: r["joined"] for n, r in json.loads((out / "run.json").read_text())["robots"].items()}
+
+
+def test_team_bag_maps_like_its_folder(tmp_path):
+    from fleetslam.io.bags import read_team_bag, write_team_bag
+
+    team = write_team(tmp_path / "room")
+    bag = write_team_bag(team, tmp_path / "room.mcap")
+    logs = read_team_bag(bag)
+    assert sorted(logs) == ["a", "b"]
+    assert [(logs[n].scan_count, logs[n].detection_count) for n in "ab"] == [(SCANS, 1), (SCANS, 0)]
+    args = ["--particles", "8", "--seed", "3", "-q"]
+    assert main(["team", str(team), "-o", str(tmp_path / "folder"), *args]) == 0
+    assert main(["team", str(bag), "-o", str(tmp_path / "bag"), *args]) == 0
+    assert joined(tmp_path / "bag") == joined(tmp_path / "folder") == {"a": True, "b": True}
+    for name in "ab":
+        gap = gaps_m(tmp_path / "bag", tmp_path / "folder", name)
+        # float32 beam angles in the bag: a few centimetres apart, as for `fleetslam map`.
+        assert gap.mean() < 0.06 and gap.max() < 0.15, (name, gap.mean(), gap.max())
+    # --origin overrides the first name; a name not in the bag is a one-line error.
+    assert main(["team", str(bag), "-o", str(tmp_path / "b-origin"), "--origin", "b", *args]) == 0
+    import json
+
+    assert json.loads((tmp_path / "b-origin" / "run.json").read_text())["origin"] == "b"
+    assert main(["team", str(bag), "-o", str(tmp_path / "x"), "--origin", "zed", "-q"]) == 2
+
+
+def test_single_robot_bag_is_not_a_team_bag(tmp_path, capsys):
+    from test_bags import write_bag
+
+    from fleetslam.datasets import write_room_log
+
+    write_room_log(tmp_path / "room.clf", n=20)
+    bag = write_bag(tmp_path / "room.clf", tmp_path / "solo_mcap", "ros2")
+    assert main(["team", str(bag), "-o", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a team bag" in err and "/scan" in err, err
+
+
+def test_simulated_team_round_trips_through_a_ros2_bag(tmp_path):
+    from fleetslam.io.bags import write_team_bag
+
+    sim = tmp_path / "sim"
+    assert main(["simulate", "-o", str(sim), "--duration", "60", "--robots", "2", "--seed", "1", "-q"]) == 0
+    bag = write_team_bag(sim, tmp_path / "sim_bag")  # a ROS 2 bag folder
+    assert (bag / "metadata.yaml").is_file()
+    args = ["--particles", "10", "--seed", "4", "-q"]
+    assert main(["team", str(sim), "-o", str(tmp_path / "folder"), *args]) == 0
+    assert main(["team", str(bag), "-o", str(tmp_path / "bag"), *args]) == 0
+    want = joined(tmp_path / "folder")
+    assert joined(tmp_path / "bag") == want and sum(want.values()) == 2, want
+    for name in want:
+        gap = gaps_m(tmp_path / "bag", tmp_path / "folder", name)
+        print(f"{name}: bag vs folder {gap.mean():.4f} m mean, {gap.max():.4f} m max")
+        assert gap.mean() < 0.05, (name, gap.mean(), gap.max())

@@ -91,14 +91,15 @@ def _cmd_team(args: argparse.Namespace) -> int:
     from fleetslam import _native
     from fleetslam.config import load_config
     from fleetslam.io import FormatError
-    from fleetslam.team import load_team, print_summary, run_team
+    from fleetslam.io.bags import is_bag
+    from fleetslam.team import load_team, load_team_bag, print_summary, run_team
 
     if args.particles is not None and args.particles < 1:
         return _error("--particles must be at least 1")
     if args.seed is not None and args.seed < 0:
         return _error("--seed must be >= 0")
     try:
-        team = load_team(args.dir, origin=args.origin)
+        team = (load_team_bag if is_bag(args.dir) else load_team)(args.dir, origin=args.origin)
         overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
         config = load_config(args.config, overrides)
         if not args.quiet and len(team.logs) == 1:
@@ -246,7 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_lodo)
 
     p = sub.add_parser("team", help="map a team: one log per robot in a folder; robots join at encounters")
-    p.add_argument("dir", type=Path, metavar="DIR", help="team dataset folder: <robot>.clf[.gz] logs and an optional team.toml")
+    p.add_argument("dir", type=Path, metavar="DIR", help="team dataset folder (<robot>.clf[.gz] logs and an optional "
+                   "team.toml), or a team bag (/<robot>/scan, /<robot>/odom, /<robot>/detections; see README)")
     _add_filter_options(p)
     p.add_argument("--origin", metavar="ROBOT", help="the robot that seeds the map (default: team.toml's origin, else the first name)")
     p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "

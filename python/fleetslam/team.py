@@ -53,6 +53,8 @@ class TeamDataset:
     sigma_theta_rad: float = 0.02
     initial_poses: Dict[str, Tuple[float, float, float]] = field(default_factory=dict)
     team_toml: Optional[Path] = None
+    #: name -> CarmenLog already read (a team bag); then `logs` paths are the bag's.
+    preloaded: Optional[Dict[str, Any]] = None
 
     def spec(self) -> Dict[str, Any]:
         return {
@@ -94,6 +96,19 @@ def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
     if team.origin not in names:
         where = "--origin" if origin is not None else f"{path}: field origin"
         raise FormatError(folder, f"{where}: robot {team.origin!r} has no log here (robots: {', '.join(names)})")
+    return team
+
+
+def load_team_bag(bag: Path, origin: Optional[str] = None) -> TeamDataset:
+    """A team bag (see fleetslam.io.bags.read_team_bag) as a TeamDataset with its logs
+    read; no team.toml: the defaults, and the first robot name as origin."""
+    from fleetslam.io.bags import read_team_bag
+
+    logs = read_team_bag(bag)
+    names = sorted(logs)
+    team = TeamDataset(folder=Path(bag), logs=[(n, Path(bag)) for n in names], origin=origin or names[0], preloaded=logs)
+    if team.origin not in names:
+        raise FormatError(bag, f"--origin: robot {team.origin!r} is not in the bag (robots: {', '.join(names)})")
     return team
 
 
@@ -172,7 +187,7 @@ def run_team(
 
     t_start = time.perf_counter()
     cpu_start = time.process_time()
-    logs = [(name, _native.read_carmen(path)) for name, path in team.logs]
+    logs = [(name, team.preloaded[name] if team.preloaded is not None else _native.read_carmen(path)) for name, path in team.logs]
     t_read = time.perf_counter()
     mapper = _native.TeamMapper(
         logs,

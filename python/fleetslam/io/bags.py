@@ -36,6 +36,7 @@ from fleetslam.io import FormatError, PathLike
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+DETECTION_TYPE = "geometry_msgs/msg/PoseStamped"
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 
@@ -228,6 +229,216 @@ def read_input(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Opt
     if scan_topic is not None or odom_topic is not None:
         raise FormatError(path, "--scan-topic and --odom-topic apply to ROS bags (.bag, .mcap, .db3, or a bag folder)")
     return _native.read_carmen(path)
+
+
+def _open_checked(bag: Path):
+    try:
+        reader = _open(bag)
+        reader.open()
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError):
+        raise
+    except Exception as e:  # rosbags raises its own errors, and others on garbage
+        raise FormatError(bag, f"not a readable ROS bag: {e}") from None
+    return reader
+
+
+def _namespace(topic: str) -> Optional[str]:
+    parts = topic.strip("/").split("/")
+    return parts[0] if len(parts) >= 2 and parts[0] else None
+
+
+def read_team_bag(path: PathLike) -> Dict[str, object]:
+    """A team bag as one ``CarmenLog`` per robot (name -> log). The robots are the
+    namespaces with a LaserScan topic: ``/<robot>/scan`` (the namespace's only
+    LaserScan topic), ``/<robot>/odom`` (``nav_msgs/msg/Odometry``; else the
+    namespace's only Odometry topic) and, optionally, ``/<robot>/detections``:
+    ``geometry_msgs/msg/PoseStamped``, the observed robot's pose in the observer's
+    base frame, with the observed robot's name in ``header.frame_id``."""
+    from fleetslam import _native
+
+    bag = Path(path)
+    reader = _open_checked(bag)
+    try:
+        conns = reader.connections
+        robots = sorted({ns for c in conns if c.msgtype == SCAN_TYPE and (ns := _namespace(c.topic))})
+        if not robots:
+            raise FormatError(bag, f"not a team bag: no /<robot>/... {SCAN_TYPE} topic (topics: {_topics_line(conns)})")
+        logs = {}
+        for robot in robots:
+            mine = [c for c in conns if _namespace(c.topic) == robot]
+            scans = sorted({c.topic for c in mine if c.msgtype == SCAN_TYPE})
+            if len(scans) > 1:
+                raise FormatError(bag, f"robot {robot}: {len(scans)} LaserScan topics ({', '.join(scans)}); a team bag has one per robot")
+            odoms = sorted({c.topic for c in mine if c.msgtype == ODOM_TYPE})
+            odom = f"/{robot}/odom" if f"/{robot}/odom" in odoms else (odoms[0] if len(odoms) == 1 else None)
+            if odom is None:
+                raise FormatError(bag, f"robot {robot}: {'no' if not odoms else len(odoms)} {ODOM_TYPE} topics under /{robot}/ "
+                                       f"(expected /{robot}/odom)")
+            try:
+                arrays = _read(bag, reader, scans[0], odom)
+            except FormatError:
+                raise
+            except Exception as e:
+                raise FormatError(bag, f"robot {robot}: cannot read the bag: {type(e).__name__}: {e}") from None
+            det_stamps, det_names, det_poses = [], [], []
+            det_conns = [c for c in mine if c.topic == f"/{robot}/detections" and c.msgtype == DETECTION_TYPE]
+            for conn, _, raw in reader.messages(connections=det_conns) if det_conns else ():
+                msg = reader.deserialize(raw, conn.msgtype)
+                p = msg.pose
+                det_stamps.append(_stamp_secs(msg.header.stamp))
+                det_names.append(_frame(msg.header.frame_id))
+                det_poses.append((p.position.x, p.position.y, _yaw(p.orientation)))
+            logs[robot] = _native.log_from_arrays(
+                f"{bag} (robot {robot})", **arrays,
+                detection_stamps=np.asarray(det_stamps, dtype=np.float64),
+                detection_names=det_names,
+                detection_poses=np.asarray(det_poses, dtype=np.float64).reshape(-1, 3))
+        return logs
+    finally:
+        reader.close()
+
+
+def _parse_team_clf(path: Path) -> dict:
+    """What a team bag needs of one robot's CARMEN log (FLASER or ROBOTLASER1 scans,
+    each with the odometry pose it carries, and ROBOTSEEN lines)."""
+    import gzip
+
+    opener = gzip.open if path.name.endswith(".gz") else open
+    scans, seen = [], []
+    flaser_max = 81.9
+    with opener(path, "rt", encoding="utf-8", errors="replace") as f:
+        for line in f:
+            t = line.split()
+            if not t:
+                continue
+            if t[0] == "PARAM" and len(t) > 2 and t[1] == "robot_front_laser_max":
+                flaser_max = float(t[2])
+            elif t[0] == "FLASER":
+                n = int(t[1])
+                v = [float(x) for x in t[2 + n: 2 + n + 6]]
+                scans.append(dict(stamp=float(t[-3]), ranges=np.array(t[2: 2 + n], dtype=np.float32), angle_min=-math.pi / 2,
+                                  inc=_flaser_increment(n),
+                                  max_range=None, laser=tuple(v[:3]), robot=tuple(v[3:6])))
+            elif t[0] == "ROBOTLASER1":
+                n = int(t[8])
+                m = int(t[9 + n])
+                k = 10 + n + m
+                v = [float(x) for x in t[k: k + 6]]
+                scans.append(dict(stamp=float(t[-3]), ranges=np.array(t[9: 9 + n], dtype=np.float32), angle_min=float(t[2]),
+                                  inc=float(t[4]), max_range=float(t[5]), laser=tuple(v[:3]), robot=tuple(v[3:6])))
+            elif t[0] == "ROBOTSEEN":
+                seen.append((float(t[5]), t[1], (float(t[2]), float(t[3]), float(t[4]))))
+    for sc in scans:
+        if sc["max_range"] is None:
+            sc["max_range"] = flaser_max
+    return dict(scans=scans, seen=seen)
+
+
+def _flaser_increment(n: int) -> float:
+    """The beam step the CARMEN reader gives FLASER scans (carmen.rs, flaser_angle_increment_rad)."""
+    return 0.0 if n < 2 else math.pi / 180 if n == 180 else math.pi / 360 if n == 360 else math.pi / (n - 1)
+
+
+def _between(a, b) -> Tuple[float, float, float]:
+    """a^-1 * b in SE(2)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])))
+
+
+def write_team_bag(team_dir: PathLike, out_path: PathLike) -> Path:
+    """Writes a team dataset folder (``<robot>.clf[.gz]`` logs with FLASER or
+    ROBOTLASER1 scans and ROBOTSEEN lines) as a ROS 2 team bag in the convention
+    :func:`read_team_bag` reads: per robot ``/<robot>/scan`` (LaserScan, frame
+    ``<robot>/laser``), ``/<robot>/odom`` (Odometry ``<robot>/odom`` ->
+    ``<robot>/base_link``, one message per scan: the odometry pose the scan carries),
+    ``/<robot>/detections`` (PoseStamped, frame_id = the observed robot), and the laser
+    mounts (the first scan's) on ``/tf_static``. `out_path` ending in ``.mcap`` is one
+    MCAP file; anything else a ROS 2 bag folder (MCAP storage)."""
+    import shutil
+    import tempfile
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from fleetslam.team import load_team
+
+    team = load_team(Path(team_dir))
+    out = Path(out_path)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    zeros36 = np.zeros(36)
+
+    def header(t: float, frame: str):
+        sec = int(math.floor(t))
+        ns = int(round((t - sec) * 1e9))
+        if ns >= 1_000_000_000:
+            sec, ns = sec + 1, ns - 1_000_000_000
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns), frame_id=frame)
+
+    def quat(th: float):
+        return T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
+
+    def pose(p):
+        return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=0.0),
+                                           orientation=quat(float(p[2])))
+
+    vec0 = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    messages = []  # (stamp, order, topic, msgtype, msg)
+    mounts = []
+    t_first = math.inf
+    for name, log_path in team.logs:
+        data = _parse_team_clf(log_path)
+        if not data["scans"]:
+            raise FormatError(log_path, "no FLASER or ROBOTLASER1 scans to write")
+        first = data["scans"][0]
+        t_first = min(t_first, first["stamp"])
+        mount = _between(first["robot"], first["laser"])
+        mounts.append(T["geometry_msgs/msg/TransformStamped"](
+            header=header(first["stamp"], f"{name}/base_link"), child_frame_id=f"{name}/laser",
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=mount[0], y=mount[1], z=0.0), rotation=quat(mount[2]))))
+        for i, sc in enumerate(data["scans"]):
+            n = len(sc["ranges"])
+            twist = T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=vec0, angular=vec0),
+                                                               covariance=zeros36)
+            odom = T[ODOM_TYPE](header=header(sc["stamp"], f"{name}/odom"), child_frame_id=f"{name}/base_link",
+                                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(sc["robot"]), covariance=zeros36),
+                                twist=twist)
+            scan = T[SCAN_TYPE](header=header(sc["stamp"], f"{name}/laser"), angle_min=float(sc["angle_min"]),
+                                angle_max=float(sc["angle_min"] + sc["inc"] * max(n - 1, 0)), angle_increment=float(sc["inc"]),
+                                time_increment=0.0, scan_time=0.0, range_min=0.0, range_max=float(sc["max_range"]),
+                                ranges=sc["ranges"], intensities=np.zeros(0, dtype=np.float32))
+            messages.append((sc["stamp"], 0, f"/{name}/odom", ODOM_TYPE, odom))
+            messages.append((sc["stamp"], 1, f"/{name}/scan", SCAN_TYPE, scan))
+        for stamp, observed, p in data["seen"]:
+            messages.append((stamp, 2, f"/{name}/detections", DETECTION_TYPE,
+                             T[DETECTION_TYPE](header=header(stamp, observed), pose=pose(p))))
+    messages.sort(key=lambda m: (m[0], m[1]))
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    bare = out.suffix.lower() == ".mcap"
+    tmp = Path(tempfile.mkdtemp(prefix=".team-bag-", dir=out.parent)) if bare else None
+    bag_dir = tmp / "bag" if bare else out
+    try:
+        with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+            conns = {}
+
+            def conn(topic, msgtype):
+                if topic not in conns:
+                    conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+                return conns[topic]
+
+            writer.write(conn("/tf_static", TF_TYPE), int(round(t_first * 1e9)),
+                         ts.serialize_cdr(T[TF_TYPE](transforms=mounts), TF_TYPE))
+            for stamp, _, topic, msgtype, msg in messages:
+                writer.write(conn(topic, msgtype), int(round(stamp * 1e9)), ts.serialize_cdr(msg, msgtype))
+        if bare:
+            shutil.move(os.fspath(next(bag_dir.glob("*.mcap"))), os.fspath(out))
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 def write_results_mcap(
