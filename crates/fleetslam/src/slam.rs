@@ -158,19 +158,13 @@ impl SingleRobotMapper {
     fn prepare(&self, i: usize) -> PreparedScan {
         let record = &self.records[i];
         let scan = record.prepare(&self.config.sensor);
-        let team = &self.config.team;
-        if team.detection_mask_s <= 0.0 || self.seen.is_empty() {
-            return scan;
-        }
-        let t = record.stamp_secs;
+        let (t, team) = (record.stamp_secs, &self.config.team);
         let from = self.seen.partition_point(|d| d.0 < t - team.detection_mask_s);
         let to = self.seen.partition_point(|d| d.0 <= t);
-        if from >= to {
+        let discs = crate::team::detection_discs(&self.seen[from..to.max(from)], t, team, crate::team::DEFAULT_ROBOT_RADIUS_M);
+        if discs.is_empty() {
             return scan;
         }
-        let radius = crate::team::DEFAULT_ROBOT_RADIUS_M + team.teammate_margin_m;
-        let discs: Vec<(f64, f64, f64)> =
-            self.seen[from..to].iter().map(|&(s, p)| (p.x, p.y, radius + team.robot_speed_mps * (t - s))).collect();
         scan.without_points_near(&discs)
     }
 

@@ -25,7 +25,7 @@
 //! the action model's floor noise re-spreads its hypotheses and its own scans weigh
 //! them again.
 
-use crate::config::{Config, ConfigError, MotionSource, TeamMode};
+use crate::config::{Config, ConfigError, MotionSource, TeamConfig, TeamMode};
 use crate::filter::particles::Teammates;
 use crate::filter::rng::{mix64, stream};
 use crate::filter::{Motion, ParticleFilter, PathNode};
@@ -41,6 +41,26 @@ use std::time::Instant;
 
 /// A robot's radius when the data does not say (team.toml `robot_radius_m`).
 pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.2;
+
+/// The discs (x, y, radius; robot frame) that a robot's recent detections of other
+/// robots mask out of its scan at `stamp`: each seen robot's radius plus the margin,
+/// growing by `robot_speed_mps` with the detection's age, for detections up to
+/// `detection_mask_s` old.
+pub fn detection_discs<'a>(
+    seen: impl IntoIterator<Item = &'a (f64, Pose2)>,
+    stamp: f64,
+    team: &TeamConfig,
+    robot_radius_m: f64,
+) -> Vec<(f64, f64, f64)> {
+    if team.detection_mask_s <= 0.0 {
+        return Vec::new();
+    }
+    let radius = robot_radius_m + team.teammate_margin_m;
+    seen.into_iter()
+        .filter(|&&(t, _)| t <= stamp && t >= stamp - team.detection_mask_s)
+        .map(|&(t, p)| (p.x, p.y, radius + team.robot_speed_mps * (stamp - t)))
+        .collect()
+}
 
 /// (scan index, pose) along one instance's path, in the order it was driven.
 pub type InstancePath = Vec<(u32, Pose2)>;
@@ -454,20 +474,14 @@ impl TeamMapper {
     fn on_scan(&mut self, r: usize, i: usize) {
         let sensor = &self.config.sensor;
         let team = &self.config.team;
-        let radius = self.spec.robot_radius_m + team.teammate_margin_m;
         let robot = &mut self.robots[r];
         let record = &robot.records[i];
-        // The robots this one saw lately, as discs that grow with the sighting's age.
+        // The robots this one saw lately.
         let stamp = record.stamp_secs;
         while robot.recent_seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
             robot.recent_seen.pop_front();
         }
-        let discs: Vec<(f64, f64, f64)> = robot
-            .recent_seen
-            .iter()
-            .filter(|&&(t, _)| team.detection_mask_s > 0.0 && t <= stamp)
-            .map(|&(t, p)| (p.x, p.y, radius + team.robot_speed_mps * (stamp - t)))
-            .collect();
+        let discs = detection_discs(&robot.recent_seen, stamp, team, self.spec.robot_radius_m);
         let pose = match &mut robot.front_end {
             Some(front_end) => {
                 let mut scan = record.prepare(sensor);
