@@ -32,6 +32,23 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
 
 
+def _add_live_options(p: argparse.ArgumentParser) -> None:
+    """The live view (Rerun); needs the viz extra."""
+    p.add_argument("--rerun", action="store_true", help="stream the map, particles, paths and encounters to the Rerun "
+                   "viewer while the run goes (spawns one, or connects to a running one); needs fleetslam[viz]")
+    p.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="record the same stream to a Rerun .rrd file "
+                   "(no viewer unless --rerun too)")
+
+
+def _live_view(args: argparse.Namespace, app_id: str):
+    """The LiveView the options ask for, or None; raises RerunMissing."""
+    if not getattr(args, "rerun", False) and getattr(args, "rerun_save", None) is None:
+        return None
+    from fleetslam.viz.live import LiveView
+
+    return LiveView(app_id, spawn=args.rerun, save_path=args.rerun_save)
+
+
 def _cmd_map(args: argparse.Namespace) -> int:
     return _map_like(args, "map")
 
@@ -45,6 +62,7 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
     from fleetslam.config import load_config
     from fleetslam.io import FormatError
     from fleetslam.pipeline import LODOMETRY_ONLY, run_map
+    from fleetslam.viz.live import RerunMissing
 
     particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
     if particles is not None and particles < 1:
@@ -64,11 +82,16 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
         if command == "lodo":
             overrides = LODOMETRY_ONLY
         config = load_config(args.config, overrides)
+        live = _live_view(args, f"fleetslam {command}")
         result = run_map(
             args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False),
             scan_topic=getattr(args, "scan_topic", None), odom_topic=getattr(args, "odom_topic", None),
-            bag_out=getattr(args, "bag_out", None),
+            bag_out=getattr(args, "bag_out", None), live=live,
         )
+        if live is not None:
+            live.close()
+    except RerunMissing as e:
+        return _error(str(e))
     except (_native.LogFormatError, _native.ConfigError, FormatError) as e:
         return _error(str(e))
     except OSError as e:
@@ -93,6 +116,7 @@ def _cmd_team(args: argparse.Namespace) -> int:
     from fleetslam.io import FormatError
     from fleetslam.io.bags import is_bag
     from fleetslam.team import load_team, load_team_bag, print_summary, run_team
+    from fleetslam.viz.live import RerunMissing
 
     if args.particles is not None and args.particles < 1:
         return _error("--particles must be at least 1")
@@ -104,7 +128,13 @@ def _cmd_team(args: argparse.Namespace) -> int:
         config = load_config(args.config, overrides)
         if not args.quiet and len(team.logs) == 1:
             print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
-        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out)
+        live = _live_view(args, "fleetslam team")
+        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out,
+                          live=live)
+        if live is not None:
+            live.close()
+    except RerunMissing as e:
+        return _error(str(e))
     except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
         return _error(str(e))
     except OSError as e:
@@ -117,6 +147,7 @@ def _cmd_team(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from fleetslam import _native
     from fleetslam.demo import run_demo
+    from fleetslam.viz.live import RerunMissing
     from fleetslam.io import FormatError
 
     if args.particles is not None and args.particles < 1:
@@ -124,7 +155,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         return _error("--seed must be >= 0")
     try:
-        report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet)
+        live = _live_view(args, "fleetslam demo")
+        report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
+        if live is not None:
+            live.close()
+    except RerunMissing as e:
+        return _error(str(e))
     except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
         return _error(str(e))
     except OSError as e:
@@ -239,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="also write the map (nav_msgs/OccupancyGrid on /map) and "
                    "the path (nav_msgs/Path on /path) to a ROS 2 MCAP file, for Foxglove or RViz")
     p.add_argument("--drift-figure", action="store_true", help="also write drift.png: odometry's and lodometry's short-interval error against the result (the paper's Fig. 9)")
+    _add_live_options(p)
     p.set_defaults(func=_cmd_map)
 
     p = sub.add_parser("lodo", help="laser-stabilized odometry alone: its trajectory and the map made from it")
@@ -256,6 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
     p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="also write the combined map (/map), each joined robot's "
                    "path (/<robot>/path) and the map -> <robot>/odom transforms (/tf_static) to a ROS 2 MCAP file")
+    _add_live_options(p)
     p.set_defaults(func=_cmd_team)
 
     p = sub.add_parser("demo", help="simulate the built-in 4-robot team, map it, score it, and write a report")
@@ -265,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
     p.add_argument("--seed", type=int, help="seed of the filter's random streams (overrides [filter] seed)")
+    _add_live_options(p)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser(

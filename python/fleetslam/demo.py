@@ -34,8 +34,10 @@ def _m(v: Optional[float]) -> str:
 
 
 def run_demo(outdir: Path, config_path: Optional[Path] = None, particles: Optional[int] = None,
-             seed: Optional[int] = None, progress: bool = True, duration_s: float = DEMO_DURATION_S) -> Path:
-    """Runs the demo into `outdir`; returns the report's path."""
+             seed: Optional[int] = None, progress: bool = True, duration_s: float = DEMO_DURATION_S,
+             live=None) -> Path:
+    """Runs the demo into `outdir`; returns the report's path. `live`: a LiveView
+    that the team run streams to."""
     t0 = time.perf_counter()
     outdir.mkdir(parents=True, exist_ok=True)
     team_dir = outdir / "team"
@@ -46,7 +48,7 @@ def run_demo(outdir: Path, config_path: Optional[Path] = None, particles: Option
 
     say("2/3 mapping the team (virtual mode), then each robot alone")
     config = load_config(config_path, {"filter": {"particles": particles, "seed": seed}})
-    result = run_team(load_team(team_dir), outdir, config, progress=progress, robot_maps=True)
+    result = run_team(load_team(team_dir), outdir, config, progress=progress, robot_maps=True, live=live)
     t_team = time.perf_counter()
 
     say("3/3 scoring against the ground truth")

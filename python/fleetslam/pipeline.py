@@ -88,10 +88,12 @@ def run_map(
     scan_topic: Optional[str] = None,
     odom_topic: Optional[str] = None,
     bag_out: Optional[Path] = None,
+    live=None,
 ) -> MapResult:
     """Maps one log (CARMEN, or a ROS bag: `scan_topic` / `odom_topic` pick its topics)
     and writes the map, the trajectory, a picture and run.json; with `drift_figure`,
-    also drift.png (odometry and lodometry against the result)."""
+    also drift.png (odometry and lodometry against the result); `live` (a
+    fleetslam.viz.live.LiveView) gets the map, particles and path every chunk."""
     t_start = time.perf_counter()
     cpu_start = time.process_time()
 
@@ -111,6 +113,10 @@ def run_map(
     try:
         while not mapper.done:
             bar.update(mapper.step(CHUNK_SCANS))
+            if live is not None:
+                from fleetslam.viz.live import log_single
+
+                log_single(live, mapper, Path(log_path).stem, force_map=mapper.done)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -184,8 +184,11 @@ def run_team(
     progress: bool = True,
     robot_maps: bool = False,
     bag_out: Optional[Path] = None,
+    live=None,
 ) -> MapResult:
-    """Runs the team filter over a team dataset and writes its outputs to `outdir`."""
+    """Runs the team filter over a team dataset and writes its outputs to `outdir`;
+    `live` (a fleetslam.viz.live.LiveView) gets the map, particles, paths and
+    encounters every chunk."""
     from fleetslam.viz.team import plot_encounter_diagram, plot_robot_maps, plot_team_map, robot_colors
 
     t_start = time.perf_counter()
@@ -210,6 +213,10 @@ def run_team(
     try:
         while not mapper.done:
             bar.update(mapper.step(CHUNK_EVENTS))
+            if live is not None:
+                from fleetslam.viz.live import log_team
+
+                log_team(live, mapper, robot_colors(mapper.robot_names), force_map=mapper.done)
     except KeyboardInterrupt:
         interrupted = True
     finally:

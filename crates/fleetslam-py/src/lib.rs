@@ -216,6 +216,11 @@ impl PyMapper {
         PyArray1::from_vec_bound(py, v)
     }
 
+    /// Every particle's current pose, (N, 3).
+    fn particle_poses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        poses_array(py, &self.inner.particle_poses())
+    }
+
     /// The best particle's map: (log_odds (H, W) float32 with row 0 the lowest y and
     /// 0.0 for unknown, resolution_m, (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {

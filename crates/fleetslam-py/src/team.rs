@@ -117,6 +117,14 @@ impl PyTeamMapper {
         Ok((poses_array(py, &poses(c)), poses_array(py, &poses(a))))
     }
 
+    /// Every particle's current pose of robot r's causal and acausal instances, each
+    /// (N, 3) ((0, 3) for an instance the robot does not have).
+    fn particle_poses<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        self.check(robot)?;
+        let (c, a) = self.inner.particle_poses(robot);
+        Ok((poses_array(py, &c), poses_array(py, &a)))
+    }
+
     /// The best particle's map: (log_odds (H, W) float32, row 0 the lowest y, 0.0
     /// unknown; resolution_m; (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {

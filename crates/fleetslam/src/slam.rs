@@ -235,6 +235,11 @@ impl SingleRobotMapper {
         &self.filter
     }
 
+    /// Every particle's current pose.
+    pub fn particle_poses(&self) -> Vec<Pose2> {
+        self.filter.particles.iter().filter_map(|p| p.instances.first().map(|i| i.pose)).collect()
+    }
+
     /// The best particle's map.
     pub fn best_map(&self) -> &TiledGrid {
         &self.filter.best().map

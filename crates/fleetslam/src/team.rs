@@ -862,6 +862,17 @@ impl TeamMapper {
         self.filter.grid_memory()
     }
 
+    /// Every particle's current pose of robot r's causal and acausal instances (empty
+    /// for an instance robot r does not have).
+    pub fn particle_poses(&self, r: usize) -> (Vec<Pose2>, Vec<Pose2>) {
+        let robot = &self.robots[r];
+        let poses = |c: &Option<Cursor>| match c {
+            Some(c) => self.filter.particles.iter().filter_map(|p| p.instances.get(c.instance).map(|i| i.pose)).collect(),
+            None => Vec::new(),
+        };
+        (poses(&robot.causal), poses(&robot.acausal))
+    }
+
     /// The best particle's path of robot r's causal and acausal instances (scan index,
     /// pose), each in the order the instance drove it.
     pub fn instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
