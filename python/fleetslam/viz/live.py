@@ -81,7 +81,7 @@ class LiveView:
             self.rec.spawn()
         self._absolute: Optional[bool] = None
         self._last_map_stamp = -math.inf
-        self._encounters_logged = 0
+        self._encounters_done: set = set()
         self.rec.log("encounters", rr.TextLog("live view started"), static=True)
 
     # -- time ------------------------------------------------------------------
@@ -124,11 +124,16 @@ class LiveView:
             self.rec.log(f"{base}/particles", rr.Points2D(np.asarray(particles)[:, :2], colors=[rgb],
                                                           radii=rr.Radius.ui_points(2.0)))
 
-    def log_encounters(self, encounters: Sequence[dict], observer_pose=None) -> None:
-        """Logs the encounters not logged yet; `observer_pose(name, stamp)` gives the
-        observer's map pose (x, y, theta) or None."""
+    def log_encounters(self, encounters: Sequence[dict], observer_pose=None, final: bool = False) -> None:
+        """Logs the encounters that the filter has reached since the last call (an
+        instance of the observer got to them, or they were set aside with a note), and
+        with `final` all the rest; `observer_pose(name, stamp)` gives the observer's
+        map pose (x, y, theta) or None."""
         rr = self.rr
-        for e in encounters[self._encounters_logged:]:
+        for k, e in enumerate(encounters):
+            if k in self._encounters_done or not (final or e.get("instance") or e.get("note")):
+                continue
+            self._encounters_done.add(k)
             self.set_time(e["stamp"])
             text = f"{e['observer']} sees {e['observed']}: {e['outcome']}" + (f" ({e['instance']})" if e.get("instance") else "")
             level = "INFO" if e["outcome"] == "joined" else "DEBUG"
@@ -140,7 +145,6 @@ class LiveView:
                 at = [x + c * e["x"] - s * e["y"], y + s * e["x"] + c * e["y"]]
                 self.rec.log("encounters/points", rr.Points2D([at], labels=[f"{e['observed']} ({e['outcome']})"],
                                                               radii=rr.Radius.ui_points(5.0)))
-        self._encounters_logged = len(encounters)
 
     def close(self) -> None:
         self.rec.flush()
@@ -179,7 +183,8 @@ def log_team(view: LiveView, mapper, colors: Dict[str, str], force_map: bool = F
     if not ends:
         return
     now = max(ends)
-    view.log_encounters(encounters, lambda n, t: _nearest_pose(*trajectories[n], t) if n in trajectories else None)
+    view.log_encounters(encounters, lambda n, t: _nearest_pose(*trajectories[n], t) if n in trajectories else None,
+                        final=mapper.done)
     view.set_time(now)
     if view.map_due(now, force_map):
         view.log_map(now, *mapper.map_log_odds())
