@@ -49,6 +49,16 @@ def _live_view(args: argparse.Namespace, app_id: str):
     return LiveView(app_id, spawn=args.rerun, save_path=args.rerun_save)
 
 
+def _bad_filter_options(args: argparse.Namespace) -> Optional[str]:
+    """What is wrong with --particles / --seed, if anything."""
+    particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
+    if particles is not None and particles < 1:
+        return "--particles must be at least 1"
+    if seed is not None and seed < 0:
+        return "--seed must be >= 0"
+    return None
+
+
 def _cmd_map(args: argparse.Namespace) -> int:
     return _map_like(args, "map")
 
@@ -65,10 +75,9 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
     from fleetslam.viz.live import RerunMissing
 
     particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
-    if particles is not None and particles < 1:
-        return _error("--particles must be at least 1")
-    if seed is not None and seed < 0:
-        return _error("--seed must be >= 0")
+    bad = _bad_filter_options(args)
+    if bad:
+        return _error(bad)
     try:
         if args.log is None:
             from fleetslam.datasets import write_room_log
@@ -118,10 +127,9 @@ def _cmd_team(args: argparse.Namespace) -> int:
     from fleetslam.team import load_team, load_team_bag, print_summary, run_team
     from fleetslam.viz.live import RerunMissing
 
-    if args.particles is not None and args.particles < 1:
-        return _error("--particles must be at least 1")
-    if args.seed is not None and args.seed < 0:
-        return _error("--seed must be >= 0")
+    bad = _bad_filter_options(args)
+    if bad:
+        return _error(bad)
     try:
         team = (load_team_bag if is_bag(args.dir) else load_team)(args.dir, origin=args.origin)
         overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
@@ -150,10 +158,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from fleetslam.viz.live import RerunMissing
     from fleetslam.io import FormatError
 
-    if args.particles is not None and args.particles < 1:
-        return _error("--particles must be at least 1")
-    if args.seed is not None and args.seed < 0:
-        return _error("--seed must be >= 0")
+    bad = _bad_filter_options(args)
+    if bad:
+        return _error(bad)
     try:
         live = _live_view(args, "fleetslam demo")
         report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)

@@ -56,6 +56,27 @@ def _progress(total: int, enabled: bool, desc: str):
     return tqdm(total=total, unit="scan", desc=desc, dynamic_ncols=True, file=sys.stderr, disable=None)
 
 
+def run_timings(t_start: float, t_read: float, t_mapped: float, t_written: float, cpu_start: float,
+                data_secs: float, update_secs: np.ndarray) -> Dict[str, Any]:
+    """run.json's timings of a run: its phases (perf_counter marks), CPU time, the data's
+    duration and real-time factor, and the filter's time per update (ms)."""
+    mapping_secs = t_mapped - t_read
+    n = len(update_secs)
+    return {
+        "read_secs": t_read - t_start,
+        "mapping_secs": mapping_secs,
+        "write_secs": t_written - t_mapped,
+        "total_secs": t_written - t_start,
+        "cpu_secs": time.process_time() - cpu_start,
+        "data_secs": data_secs,
+        "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
+        "updates": n,
+        "update_ms_mean": float(update_secs.mean() * 1e3) if n else None,
+        "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if n else None,
+        "update_ms_max": float(update_secs.max() * 1e3) if n else None,
+    }
+
+
 def peak_rss_bytes() -> int:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss if platform.system() == "Darwin" else rss * 1024
@@ -156,7 +177,6 @@ def run_map(
     stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
     data_secs = float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
-    mapping_secs = t_mapped - t_read
     front_end = stats.get("lodometry")
     summary = {
         "fleetslam_version": __version__,
@@ -173,17 +193,7 @@ def run_map(
             "scans_used": stats["scans_used"],
             "resamples": stats["resamples"],
         },
-        "timings": {
-            "read_secs": t_read - t_start,
-            "mapping_secs": mapping_secs,
-            "write_secs": t_written - t_mapped,
-            "total_secs": t_written - t_start,
-            "cpu_secs": time.process_time() - cpu_start,
-            "data_secs": data_secs,
-            "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
-            "update_ms_mean": float(update_secs.mean() * 1e3) if len(update_secs) else None,
-            "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if len(update_secs) else None,
-        },
+        "timings": run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
         "grid": stats["grid"],
         "lodometry": front_end,
         "peak_rss_bytes": peak_rss_bytes(),

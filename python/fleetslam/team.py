@@ -31,7 +31,7 @@ import numpy as np
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml, tomllib
 from fleetslam.io import FormatError, write_map, write_tum
-from fleetslam.pipeline import MapResult, _progress, log_odds_to_probability, peak_rss_bytes
+from fleetslam.pipeline import MapResult, _progress, log_odds_to_probability, peak_rss_bytes, run_timings
 
 #: Events (scans and detections of all robots) handed to the engine per call.
 CHUNK_EVENTS = 200
@@ -302,7 +302,6 @@ def run_team(
     first = min(r["first_stamp"] for r in reports)
     last = max(r["last_stamp"] for r in reports)
     data_secs = last - first
-    mapping_secs = t_mapped - t_read
     robots = {}
     for r in reports:
         robots[r["name"]] = {
@@ -332,17 +331,7 @@ def run_team(
         "encounters": {"total": len(encounters), **counts},
         "warnings": mapper.warnings,
         "timings": {
-            "read_secs": t_read - t_start,
-            "mapping_secs": mapping_secs,
-            "write_secs": t_written - t_mapped,
-            "total_secs": t_written - t_start,
-            "cpu_secs": time.process_time() - cpu_start,
-            "data_secs": data_secs,
-            "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
-            "updates": len(update_secs),
-            "update_ms_mean": float(update_secs.mean() * 1e3) if len(update_secs) else None,
-            "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if len(update_secs) else None,
-            "update_ms_max": float(update_secs.max() * 1e3) if len(update_secs) else None,
+            **run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
             "backlog_max": int(backlog.max()) if len(backlog) else 0,
         },
         "filter": {k: stats[k] for k in ("updates", "resamples", "effective_sample_size", "particles")},

@@ -99,6 +99,28 @@ pub(crate) fn poses_array<'py>(py: Python<'py>, poses: &[fleetslam::Pose2]) -> B
     a.reshape([poses.len(), 3]).unwrap_or_else(|_| PyArray2::zeros_bound(py, [0, 3], false))
 }
 
+/// A grid as numpy: (log_odds (H, W) float32 with row 0 the lowest y and 0.0 for
+/// unknown, resolution_m, (origin_x_m, origin_y_m)).
+pub(crate) type DenseMap<'py> = (Bound<'py, PyArray2<f32>>, f64, (f64, f64));
+
+pub(crate) fn dense_map<'py>(py: Python<'py>, grid: &fleetslam::grid::TiledGrid) -> PyResult<DenseMap<'py>> {
+    let (data, w, h, (cx, cy)) = grid.to_dense();
+    let res = grid.resolution_m();
+    let a = PyArray1::from_vec_bound(py, data).reshape([h, w])?;
+    Ok((a, res, (cx as f64 * res, cy as f64 * res)))
+}
+
+/// Grid memory statistics as a dict.
+pub(crate) fn grid_memory_dict<'py>(py: Python<'py>, m: &fleetslam::grid::GridMemory) -> PyResult<Bound<'py, PyDict>> {
+    let g = PyDict::new_bound(py);
+    g.set_item("tile_refs", m.tile_refs)?;
+    g.set_item("unique_tiles", m.unique_tiles)?;
+    g.set_item("shared_tiles", m.shared_tiles)?;
+    g.set_item("tile_bytes", m.tile_bytes)?;
+    g.set_item("slot_bytes", m.slot_bytes)?;
+    Ok(g)
+}
+
 /// Reads a CARMEN log (.clf, .log, or their .gz forms).
 #[pyfunction]
 fn read_carmen(py: Python<'_>, path: PathBuf) -> PyResult<PyCarmenLog> {
@@ -223,12 +245,8 @@ impl PyMapper {
 
     /// The best particle's map: (log_odds (H, W) float32 with row 0 the lowest y and
     /// 0.0 for unknown, resolution_m, (origin_x_m, origin_y_m)).
-    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {
-        let grid = self.inner.best_map();
-        let (data, w, h, (cx, cy)) = grid.to_dense();
-        let res = grid.resolution_m();
-        let a = PyArray1::from_vec_bound(py, data).reshape([h, w])?;
-        Ok((a, res, (cx as f64 * res, cy as f64 * res)))
+    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
+        dense_map(py, self.inner.best_map())
     }
 
     /// Counts, timings and grid memory.
@@ -241,14 +259,7 @@ impl PyMapper {
         d.set_item("resamples", s.resamples)?;
         d.set_item("effective_sample_size", self.inner.filter().stats.last_effective_sample_size)?;
         d.set_item("update_secs", PyArray1::from_vec_bound(py, s.update_secs))?;
-        let m = self.inner.grid_memory();
-        let g = PyDict::new_bound(py);
-        g.set_item("tile_refs", m.tile_refs)?;
-        g.set_item("unique_tiles", m.unique_tiles)?;
-        g.set_item("shared_tiles", m.shared_tiles)?;
-        g.set_item("tile_bytes", m.tile_bytes)?;
-        g.set_item("slot_bytes", m.slot_bytes)?;
-        d.set_item("grid", g)?;
+        d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;
         if let Some(l) = self.inner.lodometry_stats() {
             let f = PyDict::new_bound(py);
             f.set_item("scans", l.scans)?;

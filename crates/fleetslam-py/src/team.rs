@@ -1,10 +1,10 @@
 //! Bindings of the team filter.
 
-use crate::{poses_array, to_py_err, ConfigError, PyCarmenLog};
+use crate::{dense_map, grid_memory_dict, poses_array, to_py_err, ConfigError, DenseMap, PyCarmenLog};
 use fleetslam::config::Config;
 use fleetslam::team::{TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use numpy::{PyArray1, PyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -127,12 +127,8 @@ impl PyTeamMapper {
 
     /// The best particle's map: (log_odds (H, W) float32, row 0 the lowest y, 0.0
     /// unknown; resolution_m; (origin_x_m, origin_y_m)).
-    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64, (f64, f64))> {
-        let grid = self.inner.best_map();
-        let (data, w, h, (cx, cy)) = grid.to_dense();
-        let res = grid.resolution_m();
-        let a = PyArray1::from_vec_bound(py, data).reshape([h, w])?;
-        Ok((a, res, (cx as f64 * res, cy as f64 * res)))
+    fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
+        dense_map(py, self.inner.best_map())
     }
 
     /// Every ROBOTSEEN line and what became of it, as dicts.
@@ -202,14 +198,7 @@ impl PyTeamMapper {
         d.set_item("resamples", f.resamples)?;
         d.set_item("effective_sample_size", f.last_effective_sample_size)?;
         d.set_item("particles", self.inner.filter().particles.len())?;
-        let m = self.inner.grid_memory();
-        let g = PyDict::new_bound(py);
-        g.set_item("tile_refs", m.tile_refs)?;
-        g.set_item("unique_tiles", m.unique_tiles)?;
-        g.set_item("shared_tiles", m.shared_tiles)?;
-        g.set_item("tile_bytes", m.tile_bytes)?;
-        g.set_item("slot_bytes", m.slot_bytes)?;
-        d.set_item("grid", g)?;
+        d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;
         Ok(d)
     }
 }

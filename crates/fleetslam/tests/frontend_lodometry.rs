@@ -13,7 +13,8 @@ use fleetslam::slam::ScanRecord;
 use fleetslam::Pose2;
 use std::f64::consts::PI;
 
-type Segment = ((f64, f64), (f64, f64));
+mod common;
+use common::{corridor, Segment};
 
 const MAX_RANGE_M: f64 = 30.0;
 const BEAMS: usize = 361;
@@ -35,50 +36,10 @@ fn room() -> Vec<Segment> {
     walls
 }
 
-/// A corridor 2.4 m wide and `length_m` long, with pillars at irregular places
-/// on both sides, so a match is constrained along it too.
-fn corridor(length_m: f64) -> Vec<Segment> {
-    let mut walls = vec![((-2.0, -1.2), (length_m, -1.2)), ((-2.0, 1.2), (length_m, 1.2)), ((-2.0, -1.2), (-2.0, 1.2))];
-    let mut x = 0.0;
-    let mut k = 0u32;
-    while x < length_m {
-        let side: f64 = if k & 1 == 0 { -1.2 } else { 1.2 };
-        let depth = 0.2 + 0.1 * f64::from(k % 3);
-        let inner = side - depth * side.signum();
-        let width = 0.3 + 0.1 * f64::from(k % 4);
-        walls.push(((x, side), (x, inner)));
-        walls.push(((x, inner), (x + width, inner)));
-        walls.push(((x + width, inner), (x + width, side)));
-        x += 1.3 + 0.7 * f64::from((k * 7) % 5) / 4.0;
-        k += 1;
-    }
-    walls
-}
-
 /// Ranges seen from `world_from_robot` (laser at the robot's centre), beams over
 /// the full circle; beams that hit nothing read MAX_RANGE_M (no return).
 fn cast(walls: &[Segment], world_from_robot: &Pose2) -> Vec<f32> {
-    (0..BEAMS)
-        .map(|i| {
-            let a = world_from_robot.theta + angle_min() + i as f64 * increment();
-            let (dx, dy) = (a.cos(), a.sin());
-            let (ox, oy) = (world_from_robot.x, world_from_robot.y);
-            let mut best = MAX_RANGE_M;
-            for &((px, py), (qx, qy)) in walls {
-                let (ex, ey) = (qx - px, qy - py);
-                let denom = dx * ey - dy * ex;
-                if denom.abs() < 1e-12 {
-                    continue;
-                }
-                let t = ((px - ox) * ey - (py - oy) * ex) / denom;
-                let u = ((px - ox) * dy - (py - oy) * dx) / denom;
-                if t > 1e-6 && (0.0..=1.0).contains(&u) && t < best {
-                    best = t;
-                }
-            }
-            best as f32
-        })
-        .collect()
+    common::cast(walls, &[], 0.0, world_from_robot, angle_min(), increment(), BEAMS, MAX_RANGE_M)
 }
 
 fn angle_min() -> f64 {

@@ -14,30 +14,19 @@ use fleetslam::Pose2;
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
-type Segment = ((f64, f64), (f64, f64));
+mod common;
+use common::Segment;
 
 const MAX_RANGE_M: f64 = 30.0;
 const BEAMS: usize = 361;
 const RATE_HZ: f64 = 5.0;
 const DURATION_S: f64 = 30.0;
 
-/// A corridor 2.4 m wide, 48 m long, with pillars at irregular places on both sides.
+/// The corridor of the front end's tests, 46 m long and closed at both ends.
 fn corridor() -> Vec<Segment> {
-    let length_m = 46.0;
-    let mut walls = vec![((-2.0, -1.2), (length_m, -1.2)), ((-2.0, 1.2), (length_m, 1.2)), ((-2.0, -1.2), (-2.0, 1.2)), ((length_m, -1.2), (length_m, 1.2))];
-    let mut x = 0.0;
-    let mut k = 0u32;
-    while x < length_m - 1.0 {
-        let side: f64 = if k & 1 == 0 { -1.2 } else { 1.2 };
-        let depth = 0.2 + 0.1 * f64::from(k % 3);
-        let inner = side - depth * side.signum();
-        let width = 0.3 + 0.1 * f64::from(k % 4);
-        walls.push(((x, side), (x, inner)));
-        walls.push(((x, inner), (x + width, inner)));
-        walls.push(((x + width, inner), (x + width, side)));
-        x += 1.3 + 0.7 * f64::from((k * 7) % 5) / 4.0;
-        k += 1;
-    }
+    let mut walls = common::corridor(45.0);
+    walls.push(((46.0, -1.2), (46.0, 1.2)));
+    walls.extend([((45.0, -1.2), (46.0, -1.2)), ((45.0, 1.2), (46.0, 1.2))]);
     walls
 }
 
@@ -47,39 +36,7 @@ fn cast(walls: &[Segment], world_from_robot: &Pose2) -> Vec<f32> {
 
 /// Ranges against the walls and against other robots, discs of radius 0.2 m.
 fn cast_among(walls: &[Segment], robots: &[(f64, f64)], world_from_robot: &Pose2) -> Vec<f32> {
-    (0..BEAMS)
-        .map(|i| {
-            let a = world_from_robot.theta - PI + i as f64 * 2.0 * PI / BEAMS as f64;
-            let (dx, dy) = (a.cos(), a.sin());
-            let (ox, oy) = (world_from_robot.x, world_from_robot.y);
-            let mut best = MAX_RANGE_M;
-            for &((px, py), (qx, qy)) in walls {
-                let (ex, ey) = (qx - px, qy - py);
-                let denom = dx * ey - dy * ex;
-                if denom.abs() < 1e-12 {
-                    continue;
-                }
-                let t = ((px - ox) * ey - (py - oy) * ex) / denom;
-                let u = ((px - ox) * dy - (py - oy) * dx) / denom;
-                if t > 1e-6 && (0.0..=1.0).contains(&u) && t < best {
-                    best = t;
-                }
-            }
-            for &(cx, cy) in robots {
-                // Ray-circle: |o + t d - c| = r.
-                let (fx, fy) = (ox - cx, oy - cy);
-                let b = fx * dx + fy * dy;
-                let disc = b * b - (fx * fx + fy * fy - 0.04);
-                if disc >= 0.0 {
-                    let t = -b - disc.sqrt();
-                    if t > 1e-6 && t < best {
-                        best = t;
-                    }
-                }
-            }
-            best as f32
-        })
-        .collect()
+    common::cast(walls, robots, 0.2, world_from_robot, -PI, 2.0 * PI / BEAMS as f64, BEAMS, MAX_RANGE_M)
 }
 
 /// True poses of the three robots at time t.
