@@ -49,6 +49,19 @@ def _live_view(args: argparse.Namespace, app_id: str):
     return LiveView(app_id, spawn=args.rerun, save_path=args.rerun_save)
 
 
+def _input_errors() -> tuple:
+    """The exceptions that mean the user's input is at fault: one line, exit 2."""
+    from fleetslam import _native
+    from fleetslam.io import FormatError
+    from fleetslam.viz.live import RerunMissing
+
+    return (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError, RerunMissing)
+
+
+def _os_error(e: OSError) -> int:
+    return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+
+
 def _bad_filter_options(args: argparse.Namespace) -> Optional[str]:
     """What is wrong with --particles / --seed, if anything."""
     particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
@@ -68,11 +81,8 @@ def _cmd_lodo(args: argparse.Namespace) -> int:
 
 
 def _map_like(args: argparse.Namespace, command: str) -> int:
-    from fleetslam import _native
     from fleetslam.config import load_config
-    from fleetslam.io import FormatError
     from fleetslam.pipeline import LODOMETRY_ONLY, run_map
-    from fleetslam.viz.live import RerunMissing
 
     particles, seed = getattr(args, "particles", None), getattr(args, "seed", None)
     bad = _bad_filter_options(args)
@@ -99,12 +109,10 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
         )
         if live is not None:
             live.close()
-    except RerunMissing as e:
-        return _error(str(e))
-    except (_native.LogFormatError, _native.ConfigError, FormatError) as e:
+    except _input_errors() as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename or args.log}: {e.strerror or e}" if e.filename else str(e))
+        return _os_error(e)
     if not args.quiet:
         t = result.summary["timings"]
         c = result.summary["counts"]
@@ -120,12 +128,9 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
 
 
 def _cmd_team(args: argparse.Namespace) -> int:
-    from fleetslam import _native
     from fleetslam.config import load_config
-    from fleetslam.io import FormatError
     from fleetslam.io.bags import is_bag
     from fleetslam.team import load_team, load_team_bag, print_summary, run_team
-    from fleetslam.viz.live import RerunMissing
 
     bad = _bad_filter_options(args)
     if bad:
@@ -141,22 +146,17 @@ def _cmd_team(args: argparse.Namespace) -> int:
                           live=live)
         if live is not None:
             live.close()
-    except RerunMissing as e:
-        return _error(str(e))
-    except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
+    except _input_errors() as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+        return _os_error(e)
     if not args.quiet:
         print_summary(result)
     return 130 if result.interrupted else 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from fleetslam import _native
     from fleetslam.demo import run_demo
-    from fleetslam.viz.live import RerunMissing
-    from fleetslam.io import FormatError
 
     bad = _bad_filter_options(args)
     if bad:
@@ -166,12 +166,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
         if live is not None:
             live.close()
-    except RerunMissing as e:
-        return _error(str(e))
-    except (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError) as e:
+    except _input_errors() as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+        return _os_error(e)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -195,7 +193,7 @@ def _cmd_eval_relations(args: argparse.Namespace) -> int:
     except FormatError as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e))
+        return _os_error(e)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
@@ -218,7 +216,7 @@ def _cmd_eval_team(args: argparse.Namespace) -> int:
     except FormatError as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e))
+        return _os_error(e)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
@@ -252,7 +250,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except (_native.ConfigError, FormatError, ValueError) as e:
         return _error(str(e))
     except OSError as e:
-        return _error(f"{e.filename}: {e.strerror or e}" if e.filename else str(e))
+        return _os_error(e)
     if not args.quiet:
         cross = result.first_cross_encounter_s
         print(

@@ -19,6 +19,7 @@ import numpy as np
 
 from fleetslam import _native
 from fleetslam.io import read_map, write_map, write_tum
+from fleetslam.io.mapfiles import _read_image
 
 #: Steps handed to the engine per call (10 simulated seconds at 20 Hz): a smooth
 #: progress bar and a prompt Ctrl-C.
@@ -62,18 +63,8 @@ def load_world(path: PathLike, resolution_m: float = IMAGE_RESOLUTION_M) -> Tupl
             occupied = ~(prob < 0.5)  # NaN (unknown) -> occupied
         return np.ascontiguousarray(occupied, dtype=np.uint8), res, origin
     if suffix == ".png":
-        import matplotlib.image as mpimg
-
-        data = np.asarray(mpimg.imread(str(path)), dtype=np.float64)
-        if data.size and data.max() > 1.0:  # 8-bit values
-            data = data / 255.0
-        alpha = None
-        if data.ndim == 3:
-            if data.shape[2] in (2, 4):
-                alpha = data[:, :, -1]
-                data = data[:, :, :-1]
-            data = data.mean(axis=2)
-        occupied = data < 0.5
+        value, alpha = _read_image(path, raw=False)  # grey and alpha on 0..255
+        occupied = value < 127.5
         if alpha is not None:
             occupied |= alpha <= 0.0
         return np.ascontiguousarray(occupied[::-1], dtype=np.uint8), float(resolution_m), (0.0, 0.0)

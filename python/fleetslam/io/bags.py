@@ -126,13 +126,7 @@ def read_bag_arrays(path: PathLike, scan_topic: Optional[str] = None, odom_topic
     """The scans, odometry and laser mount of one robot in a bag, as arrays (the
     keyword arguments of ``_native.log_from_arrays``, less ``source``)."""
     bag = Path(path)
-    try:
-        reader = _open(bag)
-        reader.open()
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError):
-        raise
-    except Exception as e:  # rosbags raises its own errors, and others on garbage
-        raise FormatError(bag, f"not a readable ROS bag: {e}") from None
+    reader = _open_checked(bag)
     try:
         return _read(bag, reader, scan_topic, odom_topic)
     except FormatError:
