@@ -246,7 +246,7 @@ impl PyMapper {
     /// The best particle's map: (log_odds (H, W) float32 with row 0 the lowest y and
     /// 0.0 for unknown, resolution_m, (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
-        dense_map(py, self.inner.best_map())
+        dense_map(py, &self.inner.best_map())
     }
 
     /// Counts, timings and grid memory.

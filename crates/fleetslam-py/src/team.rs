@@ -128,7 +128,7 @@ impl PyTeamMapper {
     /// The best particle's map: (log_odds (H, W) float32, row 0 the lowest y, 0.0
     /// unknown; resolution_m; (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
-        dense_map(py, self.inner.best_map())
+        dense_map(py, &self.inner.best_map())
     }
 
     /// Every ROBOTSEEN line and what became of it, as dicts.

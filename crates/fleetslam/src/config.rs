@@ -76,14 +76,19 @@ impl Config {
         if !positive(self.grid.resolution_m) || self.grid.resolution_m > 10.0 {
             return bad("grid", "resolution_m", "must be in (0, 10] metres");
         }
-        if !(self.grid.occupied_log_odds > 0.0) {
-            return bad("grid", "occupied_log_odds", "must be > 0");
+        // Cells hold log-odds in thousandths, up to MAX_LOG_ODDS.
+        let max = crate::grid::MAX_LOG_ODDS;
+        if !(self.grid.occupied_log_odds >= 0.001 && self.grid.occupied_log_odds <= max) {
+            return bad("grid", "occupied_log_odds", "must be in [0.001, 32.767]");
         }
-        if !(self.grid.free_log_odds < 0.0) {
-            return bad("grid", "free_log_odds", "must be < 0");
+        if !(self.grid.free_log_odds <= -0.001 && self.grid.free_log_odds >= -max) {
+            return bad("grid", "free_log_odds", "must be in [-32.767, -0.001]");
         }
-        if !(self.grid.clamp_log_odds > 0.0) {
-            return bad("grid", "clamp_log_odds", "must be > 0");
+        if !(self.grid.particle_free_m >= 0.0) {
+            return bad("grid", "particle_free_m", "must be >= 0 metres (inf for whole beams)");
+        }
+        if !(self.grid.clamp_log_odds >= 0.001 && self.grid.clamp_log_odds <= max) {
+            return bad("grid", "clamp_log_odds", "must be in [0.001, 32.767]");
         }
         if self.filter.particles == 0 || self.filter.particles > 1_000_000 {
             return bad("filter", "particles", "must be between 1 and 1000000");
@@ -311,6 +316,11 @@ pub struct GridConfig {
     pub clamp_log_odds: f32,
     /// Cells above this log-odds count as occupied in S.
     pub occupied_threshold_log_odds: f32,
+    /// In the particles' own maps, a beam marks free only the cells within this
+    /// distance before its end point (0: end points only, the paper's approximation;
+    /// `inf`: whole beams). The map written out is drawn with whole beams along the
+    /// best particle's path.
+    pub particle_free_m: f64,
 }
 
 impl Default for GridConfig {
@@ -321,6 +331,7 @@ impl Default for GridConfig {
             free_log_odds: -0.4,
             clamp_log_odds: 6.0,
             occupied_threshold_log_odds: 0.5,
+            particle_free_m: f64::INFINITY,
         }
     }
 }

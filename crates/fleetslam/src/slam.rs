@@ -11,7 +11,7 @@ use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, LaserScan, ParseError};
-use crate::models::PreparedScan;
+use crate::models::{integrate_scan, PreparedScan};
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -234,9 +234,17 @@ impl SingleRobotMapper {
         self.filter.particles.iter().filter_map(|p| p.instances.first().map(|i| i.pose)).collect()
     }
 
-    /// The best particle's map.
-    pub fn best_map(&self) -> &TiledGrid {
-        &self.filter.best().map
+    /// The best particle's map, with whole beams: its own map when the particles
+    /// trace whole beams, else drawn anew along its path (`[grid] particle_free_m`).
+    pub fn best_map(&self) -> TiledGrid {
+        if self.config.grid.particle_free_m.is_infinite() {
+            return self.filter.best().map.clone();
+        }
+        let mut grid = TiledGrid::new(self.config.grid.resolution_m);
+        for (tag, pose) in self.best_path() {
+            integrate_scan(&mut grid, &self.config.grid, &pose, &self.prepare(tag as usize));
+        }
+        grid
     }
 
     pub fn grid_memory(&self) -> GridMemory {
@@ -284,6 +292,53 @@ pub fn chain_by_motion(motion_poses: &[Pose2], path: &[(u32, Pose2)]) -> Vec<Pos
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_map_drawn_along_the_path_is_the_particles_own() {
+        // With whole beams in the particles' maps, drawing the best particle's map
+        // anew along its path must give that very map.
+        let records: Vec<ScanRecord> = (0..40)
+            .map(|i| {
+                let x = i as f64 * 0.05;
+                let ranges: Vec<f32> = (0..181)
+                    .map(|b| {
+                        let a = -std::f64::consts::FRAC_PI_2 + b as f64 * std::f64::consts::PI / 180.0;
+                        let to_wall = if a.sin() > 0.0 { 1.0 / a.sin() } else if a.sin() < 0.0 { -1.5 / a.sin() } else { 9.0 };
+                        let to_end = if a.cos() > 1e-6 { (6.0 - x) / a.cos() } else { 9.0 };
+                        to_wall.min(to_end).min(9.0) as f32
+                    })
+                    .collect();
+                let scan = LaserScan {
+                    stamp_secs: i as f64 * 0.2,
+                    ranges_m: ranges,
+                    angle_min_rad: -std::f64::consts::FRAC_PI_2,
+                    angle_increment_rad: std::f64::consts::PI / 180.0,
+                    max_range_m: 20.0,
+                    ..LaserScan::default()
+                };
+                ScanRecord { stamp_secs: scan.stamp_secs, odom: Pose2::new(x, 0.0, 0.0), scan }
+            })
+            .collect();
+        let mut config = Config::default();
+        config.filter.particles = 8;
+        let mut mapper = SingleRobotMapper::from_records(records.clone(), config.clone());
+        mapper.step(1000);
+        let own = mapper.filter().best().map.clone();
+        let mut drawn = TiledGrid::new(config.grid.resolution_m);
+        for (tag, pose) in mapper.best_path() {
+            integrate_scan(&mut drawn, &config.grid, &pose, &mapper.prepare(tag as usize));
+        }
+        assert!(mapper.best_path().len() > 10);
+        assert_eq!(own.to_dense(), drawn.to_dense());
+        // With end points only in the particles, the map written out still has whole beams.
+        config.grid.particle_free_m = 0.0;
+        let mut mapper = SingleRobotMapper::from_records(records, config);
+        mapper.step(1000);
+        let (cells, ..) = mapper.filter().best().map.to_dense();
+        assert!(!cells.iter().any(|&l| l < 0.0), "end points only: no free cells in the particle's map");
+        let (cells, ..) = mapper.best_map().to_dense();
+        assert!(cells.iter().filter(|&&l| l < 0.0).count() > 1000, "the map written out has free space");
+    }
 
     #[test]
     fn skipped_scans_are_chained_by_the_motion_source() {

@@ -26,7 +26,8 @@
 //! them again.
 
 use crate::config::{Config, ConfigError, MotionSource, TeamConfig, TeamMode};
-use crate::filter::particles::Teammates;
+use crate::filter::particles::{mask_near, Teammates};
+use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
 use crate::filter::{Motion, ParticleFilter, PathNode};
 use crate::geometry::Pose2;
@@ -200,6 +201,16 @@ struct Cursor {
     at: Option<usize>,
 }
 
+/// One filter update: robot r's instance took its kept scan, with the beams on
+/// these other instances dropped.
+#[derive(Debug)]
+struct LoggedUpdate {
+    robot: usize,
+    instance: usize,
+    kept: usize,
+    teammates: Box<[usize]>,
+}
+
 #[derive(Debug)]
 struct Robot {
     name: String,
@@ -302,6 +313,8 @@ pub struct TeamMapper {
     /// Known mode: world (team.toml frame) to map frame, fixed by the origin's start.
     map_from_world: Option<Pose2>,
     timings: Vec<UpdateTiming>,
+    /// Every filter update in order, to draw the best particle's map anew.
+    update_log: Vec<LoggedUpdate>,
     /// Joins waiting for the observed robot's scans around their encounter.
     deferred: Vec<(usize, InstanceKind, usize)>,
     pub warnings: Vec<String>,
@@ -406,6 +419,7 @@ impl TeamMapper {
             filter,
             map_from_world: None,
             timings: Vec::new(),
+            update_log: Vec::new(),
             deferred: Vec::new(),
             warnings,
         })
@@ -653,13 +667,21 @@ impl TeamMapper {
         let backlog = self.backlog();
         let robot = &self.robots[r];
         let i = robot.kept[p];
-        let mut scan = robot.records[i].prepare(&self.config.sensor);
-        if !robot.kept_masks[p].is_empty() {
-            scan = scan.without_points_near(&robot.kept_masks[p]);
-        }
+        let scan = self.kept_scan(r, p);
         let teammates = self.teammates(r, robot.stamps[i]);
         self.filter.update_among(instance, motion, &scan, i as u32, &teammates);
         self.timings.push(UpdateTiming { secs: t0.elapsed().as_secs_f64(), backlog });
+        self.update_log.push(LoggedUpdate { robot: r, instance, kept: p, teammates: teammates.instances.into() });
+    }
+
+    /// Robot r's kept scan p as the filter takes it (the robots it saw masked out).
+    fn kept_scan(&self, r: usize, p: usize) -> PreparedScan {
+        let robot = &self.robots[r];
+        let scan = robot.records[robot.kept[p]].prepare(&self.config.sensor);
+        if robot.kept_masks[p].is_empty() {
+            return scan;
+        }
+        scan.without_points_near(&robot.kept_masks[p])
     }
 
     /// The encounters attached to kept position p of robot r, reached by its `kind`
@@ -868,8 +890,35 @@ impl TeamMapper {
         &self.filter
     }
 
-    pub fn best_map(&self) -> &TiledGrid {
-        &self.filter.best().map
+    /// The best particle's map, with whole beams: its own map when the particles
+    /// trace whole beams, else drawn anew (`draw_best_map`).
+    pub fn best_map(&self) -> TiledGrid {
+        if self.config.grid.particle_free_m.is_infinite() {
+            return self.filter.best().map.clone();
+        }
+        self.draw_best_map()
+    }
+
+    /// The best particle's map drawn anew with whole beams: the updates replayed in
+    /// the order the filter made them, each instance at its pose on the particle's
+    /// path, the beams on teammates dropped as they were.
+    pub fn draw_best_map(&self) -> TiledGrid {
+        let best = self.filter.best();
+        let paths: Vec<Vec<(u32, Pose2)>> = best.instances.iter().map(|i| PathNode::path(&i.path)).collect();
+        let mut taken = vec![0; paths.len()];
+        let mut now: Vec<Option<Pose2>> = vec![None; paths.len()];
+        let radius = self.spec.robot_radius_m + self.config.team.teammate_margin_m;
+        let mut grid = TiledGrid::new(self.config.grid.resolution_m);
+        for u in &self.update_log {
+            let Some(&(_, pose)) = paths.get(u.instance).and_then(|path| path.get(taken[u.instance])) else { continue };
+            taken[u.instance] += 1;
+            now[u.instance] = Some(pose);
+            let scan = self.kept_scan(u.robot, u.kept);
+            let others = u.teammates.iter().filter_map(|&j| now.get(j).copied().flatten());
+            let masked = mask_near(others, radius, &pose, &scan);
+            integrate_scan(&mut grid, &self.config.grid, &pose, masked.as_ref().unwrap_or(&scan));
+        }
+        grid
     }
 
     pub fn grid_memory(&self) -> GridMemory {

@@ -359,3 +359,16 @@ fn the_same_seed_gives_the_same_team_result() {
         assert_eq!(format!("{:?}", a.trajectory(r)), format!("{:?}", b.trajectory(r)));
     }
 }
+
+#[test]
+fn the_map_drawn_anew_is_the_best_particles_own() {
+    // With whole beams in the particles' maps, replaying the updates along the best
+    // particle's paths must give that particle's very map.
+    let mapper = run(TeamMode::Virtual, team());
+    let own = mapper.filter().best().map.to_dense();
+    let drawn = mapper.draw_best_map().to_dense();
+    assert!(own.1 * own.2 > 1000);
+    assert_eq!((own.1, own.2, own.3), (drawn.1, drawn.2, drawn.3));
+    let differ = own.0.iter().zip(&drawn.0).filter(|(a, b)| a != b).count();
+    assert_eq!(differ, 0, "{differ} of {} cells differ", own.0.len());
+}

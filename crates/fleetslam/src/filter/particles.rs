@@ -10,7 +10,7 @@ use crate::filter::resample::{effective_sample_size, normalized_weights, systema
 use crate::filter::rng::{stream, RESAMPLE_LANE};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
-use crate::models::{integrate_scan, refine_pose, MotionModel, PreparedScan, SensorModel};
+use crate::models::{integrate_scan_within, refine_pose, MotionModel, PreparedScan, SensorModel};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -142,7 +142,7 @@ impl ParticleFilter {
             let pose = robot.pose;
             robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
             let masked = teammates.mask(&p.instances, instance, &pose, scan);
-            integrate_scan(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan));
+            integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
         });
     }
 
@@ -167,9 +167,20 @@ impl ParticleFilter {
         self.stats.last_effective_sample_size = ess;
         if ess < self.resample_threshold * self.particles.len() as f64 {
             let parents = systematic(&weights, &mut stream(self.seed, step, RESAMPLE_LANE));
+            // A parent's last child takes the parent itself; the others get copies
+            // (which share its tiles and path).
+            let mut children_left = vec![0usize; self.particles.len()];
+            for &k in &parents {
+                children_left[k] += 1;
+            }
+            let mut old: Vec<Option<Particle>> = std::mem::take(&mut self.particles).into_iter().map(Some).collect();
             self.particles = parents
                 .iter()
-                .map(|&k| Particle { log_weight: 0.0, ..self.particles[k].clone() })
+                .filter_map(|&k| {
+                    children_left[k] -= 1;
+                    let child = if children_left[k] == 0 { old[k].take() } else { old[k].clone() };
+                    child.map(|c| Particle { log_weight: 0.0, ..c })
+                })
                 .collect();
             self.stats.resamples += 1;
         } else {
@@ -215,24 +226,24 @@ impl Teammates {
     /// The scan without the end points near a teammate, or None when no teammate is
     /// near enough to matter (the common case: no copy is made).
     fn mask(&self, instances: &[RobotInstance], updated: usize, world_from_robot: &Pose2, scan: &PreparedScan) -> Option<PreparedScan> {
-        if self.instances.is_empty() {
-            return None;
-        }
-        let robot_from_world = world_from_robot.inverse();
-        let discs: Vec<(f64, f64, f64)> = self
-            .instances
-            .iter()
-            .filter(|&&j| j != updated)
-            .filter_map(|&j| instances.get(j))
-            .map(|other| robot_from_world.transform_point(other.pose.x, other.pose.y))
-            .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + self.radius_m)
-            .map(|(x, y)| (x, y, self.radius_m))
-            .collect();
-        if discs.is_empty() {
-            return None;
-        }
-        Some(scan.without_points_near(&discs))
+        let poses = self.instances.iter().filter(|&&j| j != updated).filter_map(|&j| instances.get(j)).map(|i| i.pose);
+        mask_near(poses, self.radius_m, world_from_robot, scan)
     }
+}
+
+/// The scan taken at `world_from_robot` without the end points within `radius_m` of
+/// any of `others` (world poses), or None when none is within reach (no copy made).
+pub fn mask_near(others: impl Iterator<Item = Pose2>, radius_m: f64, world_from_robot: &Pose2, scan: &PreparedScan) -> Option<PreparedScan> {
+    let robot_from_world = world_from_robot.inverse().transform();
+    let discs: Vec<(f64, f64, f64)> = others
+        .map(|other| robot_from_world.apply(other.x, other.y))
+        .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + radius_m)
+        .map(|(x, y)| (x, y, radius_m))
+        .collect();
+    if discs.is_empty() {
+        return None;
+    }
+    Some(scan.without_points_near(&discs))
 }
 
 /// Runs `f` on every particle, in parallel or not; `f` draws only from streams keyed

@@ -92,8 +92,8 @@ impl LocalMap {
     /// Adds a scan fitted at `world_from_robot`; returns whether the field was
     /// rebuilt (rather than updated in place).
     pub fn insert(&mut self, stamp_secs: f64, world_from_robot: &Pose2, points_in_robot: &[(f64, f64)]) -> bool {
-        let points_world: Vec<(f64, f64)> =
-            points_in_robot.iter().map(|&(x, y)| world_from_robot.transform_point(x, y)).collect();
+        let to_world = world_from_robot.transform();
+        let points_world: Vec<(f64, f64)> = points_in_robot.iter().map(|&(x, y)| to_world.apply(x, y)).collect();
         if stamp_secs.is_finite() {
             self.newest_stamp_secs = self.newest_stamp_secs.max(stamp_secs);
         }

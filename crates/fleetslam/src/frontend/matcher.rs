@@ -222,10 +222,11 @@ pub fn inlier_fraction(
     if points_in_robot.is_empty() {
         return (0.0, 0);
     }
+    let to_world = world_from_robot.transform();
     let inliers = points_in_robot
         .iter()
         .filter(|&&(px, py)| {
-            let (wx, wy) = world_from_robot.transform_point(px, py);
+            let (wx, wy) = to_world.apply(px, py);
             field.nearest_at(wx, wy).is_some_and(|e| e.distance_m(wx, wy) <= inlier_distance_m)
         })
         .count();

@@ -61,6 +61,14 @@ impl Pose2 {
         (self.x + c * px - s * py, self.y + s * px + c * py)
     }
 
+    /// The pose as a point transform with its sine and cosine computed once, for
+    /// mapping many points (same results as `transform_point`).
+    #[inline]
+    pub fn transform(&self) -> Transform2 {
+        let (s, c) = self.theta.sin_cos();
+        Transform2 { x: self.x, y: self.y, s, c }
+    }
+
     pub fn translation_norm(&self) -> f64 {
         self.x.hypot(self.y)
     }
@@ -71,6 +79,30 @@ impl Mul for Pose2 {
     fn mul(self, rhs: Pose2) -> Pose2 {
         self.compose(&rhs)
     }
+}
+
+/// A pose's point transform, sine and cosine precomputed (`Pose2::transform`).
+#[derive(Clone, Copy, Debug)]
+pub struct Transform2 {
+    x: f64,
+    y: f64,
+    s: f64,
+    c: f64,
+}
+
+impl Transform2 {
+    #[inline]
+    pub fn apply(&self, px: f64, py: f64) -> (f64, f64) {
+        (self.x + self.c * px - self.s * py, self.y + self.s * px + self.c * py)
+    }
+}
+
+/// `x.floor() as i32` without a call into libm (for |x| < 2^31; NaN gives 0, as the
+/// cast of floor does).
+#[inline]
+pub fn floor_i32(x: f64) -> i32 {
+    let t = x as i32;
+    t - ((t as f64) > x) as i32
 }
 
 #[cfg(test)]
@@ -123,6 +155,15 @@ mod tests {
             prop_assert!(a > -PI - 1e-12 && a <= PI + 1e-12);
             prop_assert!(((a - t) / (2.0 * PI)).round() * 2.0 * PI - (a - t) < 1e-9);
         }
+    }
+
+    #[test]
+    fn fast_floor_is_floor() {
+        for &x in &[0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e9, -1e9, 123.0, -123.0, -1e-300, f64::NAN] {
+            assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
+        }
+        let a = Pose2::new(1.0, 2.0, 0.5);
+        assert_eq!(a.transform().apply(3.0, -1.0), a.transform_point(3.0, -1.0));
     }
 
     #[test]

@@ -1,31 +1,59 @@
 //! Tiled log-odds occupancy grid, tiles shared copy-on-write between particles.
 //!
+//! Cells hold log-odds in fixed point (`i16`, thousandths), half the bytes of `f32`
+//! and exact for the usual increments (0.85, -0.4, a clamp of 6); the interface is in
+//! `f32` log-odds.
+//!
 //! The grid is a dense, growable rectangle of tile slots. Each slot holds an
 //! `Arc<Tile>` (or nothing, for never-touched space). Cloning a grid clones the slot
 //! vector, that is one pointer per tile; the first write to a tile that another grid
 //! still shares clones just that tile (`Arc::make_mut`). This is GMapping's patch map
 //! with reference counting, minus its manual bookkeeping.
 
+use crate::geometry::floor_i32;
 use std::collections::HashSet;
 use std::sync::Arc;
 
-/// Cells per tile side (a power of two, so cell -> tile is a shift).
-pub const TILE_BITS: u32 = 5;
+/// Cells per tile side (a power of two, so cell -> tile is a shift): 16 cells of
+/// 0.05 m, 0.8 m. Small tiles keep what a particle copies on its first write after a
+/// resampling small; larger ones make copying a whole grid (one pointer a tile)
+/// cheaper.
+pub const TILE_BITS: u32 = 4;
 pub const TILE_SIZE: usize = 1 << TILE_BITS;
 const TILE_MASK: i32 = (TILE_SIZE as i32) - 1;
 /// Slots added beyond the requested area when the grid grows, so growth is rare.
 const GROW_MARGIN_TILES: i32 = 4;
 
-/// A square of log-odds cells; 0.0 means never observed.
+/// Fixed-point steps per unit of log-odds.
+pub const CELL_SCALE: f32 = 1000.0;
+/// The largest log-odds magnitude a cell holds.
+pub const MAX_LOG_ODDS: f32 = i16::MAX as f32 / CELL_SCALE;
+
+/// A square of log-odds cells (thousandths); 0 means never observed.
 #[derive(Clone, Debug)]
 pub struct Tile {
-    pub cells: [f32; TILE_SIZE * TILE_SIZE],
+    pub cells: [i16; TILE_SIZE * TILE_SIZE],
 }
 
 impl Tile {
     fn empty() -> Self {
-        Tile { cells: [0.0; TILE_SIZE * TILE_SIZE] }
+        Tile { cells: [0; TILE_SIZE * TILE_SIZE] }
     }
+}
+
+/// Log-odds in the cells' fixed point, saturated to what a cell holds.
+#[inline]
+fn fixed(log_odds: f32) -> i32 {
+    (log_odds * CELL_SCALE).round().clamp(-(i16::MAX as f32), i16::MAX as f32) as i32
+}
+
+/// A cell's value plus `delta`, clamped to [-clamp, clamp] (fixed point). An
+/// observed cell that sums back to zero is nudged off it, so that 0 keeps meaning
+/// "never observed".
+#[inline]
+fn added(cell: i16, delta: i32, clamp: i32) -> i16 {
+    let v = (cell as i32 + delta).clamp(-clamp, clamp);
+    (if v == 0 { delta.signum() } else { v }) as i16
 }
 
 /// An integer cell coordinate: `floor(world / resolution)`.
@@ -68,7 +96,7 @@ impl TiledGrid {
 
     #[inline]
     pub fn cell_of(&self, x_m: f64, y_m: f64) -> Cell {
-        ((x_m / self.resolution_m).floor() as i32, (y_m / self.resolution_m).floor() as i32)
+        (floor_i32(x_m / self.resolution_m), floor_i32(y_m / self.resolution_m))
     }
 
     /// World coordinates of a cell's centre.
@@ -92,7 +120,7 @@ impl TiledGrid {
     pub fn get(&self, cell: Cell) -> f32 {
         let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
         match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
-            Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize],
+            Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize] as f32 / CELL_SCALE,
             None => 0.0,
         }
     }
@@ -155,10 +183,48 @@ impl TiledGrid {
         };
         let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
         let c = &mut tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize];
-        let v = (*c + delta).clamp(-clamp, clamp);
-        // Keep 0.0 for "never observed": an observed cell that sums back to zero is
-        // nudged off it.
-        *c = if v == 0.0 { f32::EPSILON.copysign(delta) } else { v };
+        *c = added(*c, fixed(delta), fixed(clamp));
+    }
+
+    /// Adds `free` to every cell from `from` (included) to `to` (excluded) along a
+    /// Bresenham line, then `end` to `to`, clamping to [-clamp, clamp]: one beam of
+    /// the map update. Equal to calling `add` cell by cell, but it looks up (and
+    /// un-shares) a tile once per run of cells inside it. The cells must already be
+    /// covered (`ensure_covers`); cells outside are skipped.
+    pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
+        let (free, end, clamp) = (fixed(free), fixed(end), fixed(clamp));
+        let (mut x, mut y) = from;
+        let dx = (to.0 - x).abs();
+        let dy = -(to.1 - y).abs();
+        let sx = if x < to.0 { 1 } else { -1 };
+        let sy = if y < to.1 { 1 } else { -1 };
+        let mut err = dx + dy;
+        loop {
+            let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
+            let Some(index) = self.slot_index(tx, ty) else { return };
+            let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
+            // Walk while the line stays in this tile.
+            loop {
+                let last = (x, y) == to;
+                let c = &mut tile.cells[(((y & TILE_MASK) as usize) << TILE_BITS) + (x & TILE_MASK) as usize];
+                *c = added(*c, if last { end } else { free }, clamp);
+                if last {
+                    return;
+                }
+                let e2 = 2 * err;
+                if e2 >= dy {
+                    err += dy;
+                    x += sx;
+                }
+                if e2 <= dx {
+                    err += dx;
+                    y += sy;
+                }
+                if (x >> TILE_BITS, y >> TILE_BITS) != (tx, ty) {
+                    break;
+                }
+            }
+        }
     }
 
     /// Number of tiles this grid holds.
@@ -314,6 +380,27 @@ mod tests {
         assert_eq!((w, h, origin), (8, 4, (-3, 2)));
         assert_eq!(data[0], 1.0);
         assert_eq!(data[3 * w + 7], -1.0);
+    }
+
+    #[test]
+    fn a_beam_equals_cell_by_cell_adds() {
+        let mut a = TiledGrid::new(0.05);
+        for i in 0..200 {
+            a.add((i * 7 % 90 - 45, i * 11 % 70 - 35), 1.0, 5.0);
+        }
+        let mut b = a.clone();
+        let beams = [((0, 0), (80, -37)), ((-3, 5), (-90, 60)), ((10, 10), (10, 10)), ((-33, -1), (31, -1)), ((5, -70), (5, 70))];
+        for &(from, to) in &beams {
+            a.ensure_covers((from.0.min(to.0), from.1.min(to.1)), (from.0.max(to.0), from.1.max(to.1)));
+            a.add_beam(from, to, -0.4, 0.85, 5.0);
+            crate::models::mapping::trace(from, to, |c| b.add(c, -0.4, 5.0));
+            b.add(to, 0.85, 5.0);
+        }
+        for y in -80..80 {
+            for x in -100..100 {
+                assert_eq!(a.get((x, y)), b.get((x, y)), "cell ({x}, {y})");
+            }
+        }
     }
 
     proptest! {

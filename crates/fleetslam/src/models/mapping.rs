@@ -6,35 +6,59 @@
 //! beams × that many cells, whatever the readings.
 
 use crate::config::GridConfig;
-use crate::geometry::Pose2;
+use crate::geometry::{floor_i32, Pose2};
 use crate::grid::{Cell, TiledGrid};
 use crate::models::scan::PreparedScan;
 
-/// Adds one scan, taken at `world_from_robot`, to the grid.
+/// Adds one scan, taken at `world_from_robot`, to the grid, tracing every beam back
+/// to the laser.
 pub fn integrate_scan(grid: &mut TiledGrid, config: &GridConfig, world_from_robot: &Pose2, scan: &PreparedScan) {
-    let (ox, oy) = world_from_robot.transform_point(scan.origin_in_robot.0, scan.origin_in_robot.1);
-    let origin = grid.cell_of(ox, oy);
-    let to_cell = |&(px, py): &(f64, f64)| {
-        let (x, y) = world_from_robot.transform_point(px, py);
-        grid.cell_of(x, y)
+    integrate_scan_within(grid, config, world_from_robot, scan, f64::INFINITY)
+}
+
+/// Adds one scan, marking free only the cells within `free_m` before each end point
+/// (0: the end points alone, the paper's approximation for its particles' maps;
+/// infinity: whole beams, as `integrate_scan`).
+pub fn integrate_scan_within(grid: &mut TiledGrid, config: &GridConfig, world_from_robot: &Pose2, scan: &PreparedScan, free_m: f64) {
+    let to_world = world_from_robot.transform();
+    let (ox, oy) = to_world.apply(scan.origin_in_robot.0, scan.origin_in_robot.1);
+    let res = grid.resolution_m();
+    let cell_of = |x: f64, y: f64| (floor_i32(x / res), floor_i32(y / res));
+    let origin = cell_of(ox, oy);
+    // Each beam as (first cell traced, end cell).
+    let beam = |&(px, py): &(f64, f64)| {
+        let (x, y) = to_world.apply(px, py);
+        let end = cell_of(x, y);
+        if free_m == 0.0 {
+            return (end, end);
+        }
+        if free_m == f64::INFINITY {
+            return (origin, end);
+        }
+        let (vx, vy) = (x - ox, y - oy);
+        let length = vx.hypot(vy);
+        let start = if length > free_m {
+            let k = free_m / length;
+            cell_of(x - vx * k, y - vy * k)
+        } else {
+            origin
+        };
+        (start, end)
     };
-    let hits: Vec<Cell> = scan.hits_in_robot.iter().map(to_cell).collect();
-    let clears: Vec<Cell> = scan.clear_ends_in_robot.iter().map(to_cell).collect();
-    // Grow once for the whole scan, not cell by cell.
+    // Grow once for the whole scan, not cell by cell (the beams are computed twice
+    // rather than stored: cheaper than an allocation per particle).
     let (mut lo, mut hi) = (origin, origin);
-    for c in hits.iter().chain(clears.iter()) {
-        lo = (lo.0.min(c.0), lo.1.min(c.1));
-        hi = (hi.0.max(c.0), hi.1.max(c.1));
+    for (a, b) in scan.hits_in_robot.iter().chain(&scan.clear_ends_in_robot).map(beam) {
+        lo = (lo.0.min(a.0).min(b.0), lo.1.min(a.1).min(b.1));
+        hi = (hi.0.max(a.0).max(b.0), hi.1.max(a.1).max(b.1));
     }
     grid.ensure_covers(lo, hi);
     let (free, occupied, clamp) = (config.free_log_odds, config.occupied_log_odds, config.clamp_log_odds);
-    for &end in &hits {
-        trace(origin, end, |c| grid.add(c, free, clamp));
-        grid.add(end, occupied, clamp);
+    for (start, end) in scan.hits_in_robot.iter().map(beam) {
+        grid.add_beam(start, end, free, occupied, clamp);
     }
-    for &end in &clears {
-        trace(origin, end, |c| grid.add(c, free, clamp));
-        grid.add(end, free, clamp);
+    for (start, end) in scan.clear_ends_in_robot.iter().map(beam) {
+        grid.add_beam(start, end, free, free, clamp);
     }
 }
 

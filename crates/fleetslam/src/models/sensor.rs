@@ -71,11 +71,12 @@ impl SensorModel {
 
     /// log S(z | x, m), tempered by `likelihood_scale`.
     pub fn log_likelihood(&self, grid: &TiledGrid, world_from_robot: &Pose2, scan: &PreparedScan) -> f64 {
+        let to_world = world_from_robot.transform();
         let total: f64 = scan
             .scored_in_robot
             .iter()
             .map(|&(px, py)| {
-                let (x, y) = world_from_robot.transform_point(px, py);
+                let (x, y) = to_world.apply(px, py);
                 self.point_log_likelihood(grid, x, y)
             })
             .sum();
