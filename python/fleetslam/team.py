@@ -329,6 +329,12 @@ def run_team(
         "config": config,
         "robots": robots,
         "encounters": {"total": len(encounters), **counts},
+        "counts": {
+            "scans_read": sum(r["scans"] for r in reports),
+            "scans_in_map": sum(r["scans_in_map"] for r in reports),
+            "scans_used": stats["updates"],
+            "resamples": stats["resamples"],
+        },
         "warnings": mapper.warnings,
         "timings": {
             **run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
