@@ -1,0 +1,140 @@
+"""bench/suite.py and bench/compare.py end to end, on shrunk cases (--quick, few
+particles): every field is in the JSON, a timeout is reported as such, compare.py
+flags a relation-error regression. No timing is asserted (the suite's numbers are
+for comparing commits, not for tests)."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import DATASETS
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+TEAM_CASE = "team4-1h-100"
+
+
+def load_suite():
+    spec = importlib.util.spec_from_file_location("bench_suite", BENCH / "suite.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+suite = load_suite()
+
+
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCH / name), *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("suite")
+    r = run_script("suite.py", "--quick", "--cases", "frontend", TEAM_CASE, "--particles", "5", "-o", str(out),
+                   "--json", str(out / "a.json"), "--label", "a")
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out, r, json.loads((out / "a.json").read_text())
+
+
+def test_json_has_every_field(quick_run):
+    out, _, doc = quick_run
+    for key in ("schema", "label", "started", "quick", "particles_override", "git", "fleetslam", "machine", "metrics", "cases"):
+        assert key in doc, key
+    assert doc["quick"] is True and doc["label"] == "a" and doc["particles_override"] == 5
+    assert [m["key"] for m in doc["metrics"]] == suite.METRIC_KEYS
+    cases = {c["name"]: c for c in doc["cases"]}
+    assert list(cases) == ["frontend", TEAM_CASE]
+    for c in cases.values():
+        assert set(c["metrics"]) == set(suite.METRIC_KEYS)
+    team = cases[TEAM_CASE]
+    assert team["status"] == "ok" and team["particles"] == 5
+    m = team["metrics"]
+    for key in ("wall_secs", "cpu_secs", "mapping_secs", "data_secs", "real_time_factor", "scans_read", "scans_used",
+                "update_ms_mean", "update_ms_p99", "update_ms_max", "backlog_max", "peak_rss_bytes", "grid_live_tiles",
+                "grid_tile_refs", "grid_bytes", "grid_shared_share", "grid_full_copy_fraction"):
+        assert m[key] is not None, key
+    assert m["data_secs"] == pytest.approx(suite.QUICK_TEAM_SECS, abs=1.0)
+    assert 0 < m["scans_used"] <= m["scans_read"]
+    assert 0 < m["grid_full_copy_fraction"] <= 1 and 0 <= m["grid_shared_share"] <= 1
+    assert m["grid_live_tiles"] <= m["grid_tile_refs"]
+    assert m["relation_error_m"] is None  # no relations for a simulated team
+    # The simulated team is cached in the output folder.
+    assert (out / "data" / f"team4-{suite.QUICK_TEAM_SECS:g}s-seed1" / "team.toml").exists()
+    # The team's run.json has the counts block the suite reads.
+    run = json.loads((out / TEAM_CASE / "run.json").read_text())
+    assert run["counts"]["scans_used"] == m["scans_used"]
+
+    front = cases["frontend"]
+    if not DATASETS.is_dir():
+        assert front["status"] == "skipped" and "absent" in front["reason"]
+        return
+    assert front["status"] == "ok" and front["particles"] == 1
+    fm = front["metrics"]
+    for key in ("wall_secs", "scans_read", "scans_used", "update_ms_mean", "frontend_ms_per_scan_mean",
+                "frontend_ms_per_scan_max", "frontend_match_secs", "relation_error_m", "relations_matched"):
+        assert fm[key] is not None, key
+    assert fm["data_secs"] <= suite.QUICK_LOG_SECS + 1.0
+
+
+def test_table_has_a_row_per_case(quick_run):
+    _, r, _ = quick_run
+    lines = r.stdout.splitlines()
+    assert lines[0] == suite.TABLE_HEADER
+    assert lines[1].count("---") == lines[0].count(" | ") + 1
+    assert any(line.startswith(f"| {TEAM_CASE} | ok | 5 |") for line in lines)
+    assert any(line.startswith("| frontend | ") for line in lines)
+
+
+def test_a_case_past_its_timeout_is_reported(quick_run, tmp_path):
+    out, _, _ = quick_run
+    r = run_script("suite.py", "--quick", "--cases", TEAM_CASE, "--particles", "5", "--timeout", "0.5",
+                   "-o", str(out), "--json", str(tmp_path / "t.json"))
+    assert r.returncode == 1
+    case = json.loads((tmp_path / "t.json").read_text())["cases"][0]
+    assert case["status"] == "timeout" and "timed out" in case["reason"]
+    assert f"| {TEAM_CASE} | timeout |" in r.stdout
+
+
+def test_compare_shows_changes_and_flags_relation_regressions(quick_run, tmp_path):
+    a = copy.deepcopy(quick_run[2])
+    b = copy.deepcopy(a)
+    b["label"] = "b"
+    for ca, cb in zip(a["cases"], b["cases"]):
+        # The frontend case may be skipped (no datasets): give it numbers to compare.
+        ca["metrics"]["wall_secs"] = ca["metrics"]["wall_secs"] or 1.0
+        cb["metrics"]["wall_secs"] = 0.5 * ca["metrics"]["wall_secs"]
+        if ca["name"] == "frontend":
+            ca["metrics"]["relation_error_m"] = 0.02
+            cb["metrics"]["relation_error_m"] = 0.07
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    r = run_script("compare.py", str(tmp_path / "a.json"), str(tmp_path / "b.json"))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("A = a (quick), B = b (quick)")
+    assert "| case | metric | A | B | change | note |" in lines
+    wall = next(line for line in lines if line.startswith(f"| {TEAM_CASE} | wall time |"))
+    assert "-50.0%" in wall and "better" in wall
+    regression = next(line for line in lines if line.startswith("| frontend | relation error (translation) |"))
+    assert "**REGRESSION**" in regression
+    assert run_script("compare.py", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--check").returncode == 1
+    # The same file twice: nothing changes, nothing is flagged.
+    same = run_script("compare.py", str(tmp_path / "a.json"), str(tmp_path / "a.json"), "--check")
+    assert same.returncode == 0 and "REGRESSION" not in same.stdout and "worse" not in same.stdout
+
+
+def test_metrics_of_a_team_run_json_without_counts():
+    run = {"timings": {"data_secs": 10.0, "mapping_secs": 1.0, "real_time_factor": 10.0},
+           "robots": {"a": {"scans": 30}, "b": {"scans": 12}}, "filter": {"updates": 20},
+           "grid": {"tile_refs": 40, "unique_tiles": 10, "shared_tiles": 5, "tile_bytes": 4096, "slot_bytes": 100}}
+    m = suite.metrics_of_run(run)
+    assert (m["scans_read"], m["scans_used"]) == (42, 20)
+    assert m["grid_full_copy_fraction"] == 0.25 and m["grid_shared_share"] == 0.5 and m["grid_bytes"] == 4196
