@@ -30,7 +30,9 @@ end of the run: live tiles (distinct tiles over all particles), their bytes plus
 particles' tile-slot tables, the share of live tiles that more than one particle
 references, and "of full copies": live tiles / tile references, i.e. what the maps
 take against every particle holding its own copy of every tile it sees (issue 6's
-target at 500 particles: at most 0.2). The relation error is
+target at 500 particles: at most 0.2). For the team cases a second table gives the update time (mean, p99, max) in bins of
+backlog length (run.json's timings.update_ms_by_backlog): bounded time means p99 does
+not grow with the backlog. The relation error is
 `fleetslam eval relations trajectory.tum intel.relations` (mean translational error;
 with --quick only the relations inside the first 300 s are matched).
 
@@ -368,6 +370,14 @@ def print_table(results: List[Dict[str, Any]], file=sys.stdout) -> None:
     print("|" + "---|" * TABLE_HEADER.count(" | ") + "---|", file=file)
     for r in results:
         print(table_row(r), file=file)
+    backlog = [(r["name"], b) for r in results for b in (r.get("run") or {}).get("timings", {}).get("update_ms_by_backlog") or []]
+    if backlog:
+        print("\nTeam update time against the backlog (queued scans of joined robots when the update ran):\n", file=file)
+        print("| case | backlog (scans) | updates | mean ms | p99 ms | max ms |", file=file)
+        print("|---|---|---|---|---|---|", file=file)
+        for name, b in backlog:
+            print(f"| {name} | {b['backlog_from']}-{b['backlog_to']} | {b['updates']} | {b['mean_ms']:.2f} "
+                  f"| {b['p99_ms']:.2f} | {b['max_ms']:.2f} |", file=file)
     for r in results:
         if r["status"] != "ok":
             print(f"\n{r['name']}: {r['reason']}", file=file)

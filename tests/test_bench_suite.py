@@ -71,6 +71,9 @@ def test_json_has_every_field(quick_run):
     # The team's run.json has the counts block the suite reads.
     run = json.loads((out / TEAM_CASE / "run.json").read_text())
     assert run["counts"]["scans_used"] == m["scans_used"]
+    bins = run["timings"]["update_ms_by_backlog"]
+    assert bins and sum(b["updates"] for b in bins) == m["scans_used"]
+    assert bins[-1]["backlog_to"] >= m["backlog_max"]
 
     front = cases["frontend"]
     if not DATASETS.is_dir():
@@ -91,6 +94,7 @@ def test_table_has_a_row_per_case(quick_run):
     assert lines[1].count("---") == lines[0].count(" | ") + 1
     assert any(line.startswith(f"| {TEAM_CASE} | ok | 5 |") for line in lines)
     assert any(line.startswith("| frontend | ") for line in lines)
+    assert "| case | backlog (scans) | updates | mean ms | p99 ms | max ms |" in lines
 
 
 def test_a_case_past_its_timeout_is_reported(quick_run, tmp_path):

@@ -339,6 +339,7 @@ def run_team(
         "timings": {
             **run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
             "backlog_max": int(backlog.max()) if len(backlog) else 0,
+            "update_ms_by_backlog": update_ms_by_backlog(update_secs, backlog),
         },
         "filter": {k: stats[k] for k in ("updates", "resamples", "effective_sample_size", "particles")},
         "grid": stats["grid"],
@@ -347,6 +348,23 @@ def run_team(
     }
     (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)
+
+
+def update_ms_by_backlog(update_secs: np.ndarray, backlog: np.ndarray, bins: int = 6) -> List[Dict[str, Any]]:
+    """Update time against the backlog (queued scans of joined robots) at each update,
+    in `bins` equal bins of backlog length: the paper's bounded time means p99 stays
+    flat as the backlog grows (issue 6; bench/suite.py prints it)."""
+    if len(update_secs) == 0 or len(update_secs) != len(backlog):
+        return []
+    ms = update_secs * 1e3
+    edges = np.unique(np.linspace(0, int(backlog.max()) + 1, bins + 1).astype(int))
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        v = ms[(backlog >= lo) & (backlog < hi)]
+        if len(v):
+            out.append({"backlog_from": int(lo), "backlog_to": int(hi - 1), "updates": int(len(v)),
+                        "mean_ms": float(v.mean()), "p99_ms": float(np.percentile(v, 99)), "max_ms": float(v.max())})
+    return out
 
 
 def _write_team_mcap(out: Path, mapper, logs, reports, laser_id: int, prob, resolution_m, origin_xy) -> None:
