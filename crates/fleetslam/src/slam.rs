@@ -142,68 +142,60 @@ impl SingleRobotMapper {
         &self.records
     }
 
-    /// Reads up to `max_scans` more scans; returns how many were read.
+    /// Reads up to `max_scans` more scans; returns how many were read. With the front
+    /// end on and `[filter] parallel`, the front end runs a few scans ahead on its own
+    /// thread while the filter takes the scans it has done (the same results as one
+    /// after the other).
     pub fn step(&mut self, max_scans: usize) -> usize {
         let end = (self.next + max_scans).min(self.records.len());
         let start = self.next;
-        for i in start..end {
-            self.process(i);
+        let SingleRobotMapper { config, records, filter, lodometry, has_odometry, motion_poses, last_used, update_secs, seen, .. } = self;
+        let (config, records, seen, has_odometry) = (&*config, &*records, &*seen, *has_odometry);
+        let mut taker = Taker { config, records, seen, filter, motion_poses, last_used, update_secs };
+        match lodometry.take() {
+            Some(mut front_end) if config.filter.parallel && end - start > 1 => {
+                let returned = std::thread::scope(|scope| {
+                    let (tx, rx) = std::sync::mpsc::sync_channel(64);
+                    let ahead = scope.spawn(move || {
+                        for i in start..end {
+                            let scan = prepare_scan(config, records, seen, i);
+                            let r = &records[i];
+                            let pose = front_end.push(r.stamp_secs, has_odometry.then_some(r.odom), &scan);
+                            if tx.send((pose, scan)).is_err() {
+                                break;
+                            }
+                        }
+                        front_end
+                    });
+                    for (i, (pose, scan)) in (start..end).zip(rx.iter()) {
+                        taker.take(i, pose, Some(scan));
+                    }
+                    ahead.join().ok()
+                });
+                *lodometry = returned;
+            }
+            Some(mut front_end) => {
+                for i in start..end {
+                    let scan = prepare_scan(config, records, seen, i);
+                    let r = &records[i];
+                    let pose = front_end.push(r.stamp_secs, has_odometry.then_some(r.odom), &scan);
+                    taker.take(i, pose, Some(scan));
+                }
+                *lodometry = Some(front_end);
+            }
+            None => {
+                for i in start..end {
+                    taker.take(i, records[i].odom, None);
+                }
+            }
         }
         self.next = end;
         end - start
     }
 
-    /// Scan i's end points, without those on the robots seen lately (robots of the
-    /// usual radius, as a single log does not say theirs).
+    /// Scan i's end points, without those on the robots seen lately.
     fn prepare(&self, i: usize) -> PreparedScan {
-        let record = &self.records[i];
-        let scan = record.prepare(&self.config.sensor);
-        let (t, team) = (record.stamp_secs, &self.config.team);
-        let from = self.seen.partition_point(|d| d.0 < t - team.detection_mask_s);
-        let to = self.seen.partition_point(|d| d.0 <= t);
-        let discs = crate::team::detection_discs(&self.seen[from..to.max(from)], t, team, crate::team::DEFAULT_ROBOT_RADIUS_M);
-        if discs.is_empty() {
-            return scan;
-        }
-        scan.without_points_near(&discs)
-    }
-
-    /// One scan: the front end's pose for it, then (if the robot moved enough since
-    /// the last scan the filter took) one filter update.
-    fn process(&mut self, i: usize) {
-        let prepared_scan = if self.lodometry.is_some() { Some(self.prepare(i)) } else { None };
-        let record = &self.records[i];
-        // The front end needs every scan's end points; without it, only the scans
-        // that pass decimation are prepared.
-        let mut prepared = None;
-        let pose = match &mut self.lodometry {
-            Some(front_end) => {
-                let scan = prepared.insert(prepared_scan.unwrap_or_default());
-                front_end.push(record.stamp_secs, self.has_odometry.then_some(record.odom), scan)
-            }
-            None => record.odom,
-        };
-        self.motion_poses.push(pose);
-        let motion = match self.last_used {
-            None => {
-                // The map's frame is the first scan's pose as the motion source has it.
-                self.filter.add_instance(|_, _| pose);
-                Motion::Stay
-            }
-            Some(j) => {
-                let increment = self.motion_poses[j].between(&pose);
-                let d = &self.config.decimation;
-                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
-                    return;
-                }
-                Motion::Forward(increment)
-            }
-        };
-        let t0 = Instant::now();
-        let prepared = prepared.unwrap_or_else(|| self.prepare(i));
-        self.filter.update(0, motion, &prepared, i as u32);
-        self.last_used = Some(i);
-        self.update_secs.push(t0.elapsed().as_secs_f64());
+        prepare_scan(&self.config, &self.records, &self.seen, i)
     }
 
     /// The front end's counts and timings, when it runs.
@@ -268,6 +260,61 @@ impl SingleRobotMapper {
     }
 }
 
+/// The filter's side of the mapper, borrowed while the front end runs ahead.
+struct Taker<'a> {
+    config: &'a Config,
+    records: &'a [ScanRecord],
+    seen: &'a [(f64, Pose2)],
+    filter: &'a mut ParticleFilter,
+    motion_poses: &'a mut Vec<Pose2>,
+    last_used: &'a mut Option<usize>,
+    update_secs: &'a mut Vec<f64>,
+}
+
+impl Taker<'_> {
+    /// Scan i with its motion-source pose (and its end points, when the front end
+    /// made them): if the robot moved enough since the last scan the filter took,
+    /// one filter update.
+    fn take(&mut self, i: usize, pose: Pose2, prepared: Option<PreparedScan>) {
+        self.motion_poses.push(pose);
+        let motion = match *self.last_used {
+            None => {
+                // The map's frame is the first scan's pose as the motion source has it.
+                self.filter.add_instance(|_, _| pose);
+                Motion::Stay
+            }
+            Some(j) => {
+                let increment = self.motion_poses[j].between(&pose);
+                let d = &self.config.decimation;
+                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
+                    return;
+                }
+                Motion::Forward(increment)
+            }
+        };
+        let t0 = Instant::now();
+        let prepared = prepared.unwrap_or_else(|| prepare_scan(self.config, self.records, self.seen, i));
+        self.filter.update(0, motion, &prepared, i as u32);
+        *self.last_used = Some(i);
+        self.update_secs.push(t0.elapsed().as_secs_f64());
+    }
+}
+
+/// Scan i's end points, without those on the robots seen lately (robots of the
+/// usual radius, as a single log does not say theirs).
+fn prepare_scan(config: &Config, records: &[ScanRecord], seen: &[(f64, Pose2)], i: usize) -> PreparedScan {
+    let record = &records[i];
+    let scan = record.prepare(&config.sensor);
+    let (t, team) = (record.stamp_secs, &config.team);
+    let from = seen.partition_point(|d| d.0 < t - team.detection_mask_s);
+    let to = seen.partition_point(|d| d.0 <= t);
+    let discs = crate::team::detection_discs(&seen[from..to.max(from)], t, team, crate::team::DEFAULT_ROBOT_RADIUS_M);
+    if discs.is_empty() {
+        return scan;
+    }
+    scan.without_points_near(&discs)
+}
+
 /// Poses for every scan: at the path's own scans their filtered pose, elsewhere the
 /// last filtered pose moved by the motion source since (`motion_poses`, one per scan).
 /// Scans before the path's first are chained backwards from it.
@@ -293,11 +340,10 @@ pub fn chain_by_motion(motion_poses: &[Pose2], path: &[(u32, Pose2)]) -> Vec<Pos
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_map_drawn_along_the_path_is_the_particles_own() {
-        // With whole beams in the particles' maps, drawing the best particle's map
-        // anew along its path must give that very map.
-        let records: Vec<ScanRecord> = (0..40)
+    /// A robot driving 2 m down a corridor 2.5 m wide that ends in a wall, one scan
+    /// every 0.05 m.
+    fn corridor_records() -> Vec<ScanRecord> {
+        (0..40)
             .map(|i| {
                 let x = i as f64 * 0.05;
                 let ranges: Vec<f32> = (0..181)
@@ -318,7 +364,34 @@ mod tests {
                 };
                 ScanRecord { stamp_secs: scan.stamp_secs, odom: Pose2::new(x, 0.0, 0.0), scan }
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn the_front_end_running_ahead_changes_nothing() {
+        // The front end on its own thread ([filter] parallel) and in line must give
+        // the same trajectory, bit for bit, whatever the chunk size.
+        let run = |parallel: bool, chunk: usize| {
+            let mut config = Config::default();
+            config.filter.particles = 8;
+            config.filter.parallel = parallel;
+            let mut mapper = SingleRobotMapper::from_records(corridor_records(), config);
+            while !mapper.done() {
+                mapper.step(chunk);
+            }
+            (format!("{:?}", mapper.trajectory()), mapper.stats().scans_used, mapper.lodometry_stats().map(|s| s.matched))
+        };
+        let serial = run(false, 1000);
+        assert!(serial.1 > 10);
+        assert_eq!(run(true, 1000), serial);
+        assert_eq!(run(true, 7), serial);
+    }
+
+    #[test]
+    fn the_map_drawn_along_the_path_is_the_particles_own() {
+        // With whole beams in the particles' maps, drawing the best particle's map
+        // anew along its path must give that very map.
+        let records = corridor_records();
         let mut config = Config::default();
         config.filter.particles = 8;
         let mut mapper = SingleRobotMapper::from_records(records.clone(), config.clone());
