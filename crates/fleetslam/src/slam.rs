@@ -232,7 +232,7 @@ impl SingleRobotMapper {
         if self.config.grid.particle_free_m.is_infinite() {
             return self.filter.best().map.clone();
         }
-        let mut grid = TiledGrid::new(self.config.grid.resolution_m);
+        let mut grid = TiledGrid::with_threshold(self.config.grid.resolution_m, self.config.grid.occupied_threshold_log_odds);
         for (tag, pose) in self.best_path() {
             integrate_scan(&mut grid, &self.config.grid, &pose, &self.prepare(tag as usize));
         }

@@ -908,7 +908,7 @@ impl TeamMapper {
         let mut taken = vec![0; paths.len()];
         let mut now: Vec<Option<Pose2>> = vec![None; paths.len()];
         let radius = self.spec.robot_radius_m + self.config.team.teammate_margin_m;
-        let mut grid = TiledGrid::new(self.config.grid.resolution_m);
+        let mut grid = TiledGrid::with_threshold(self.config.grid.resolution_m, self.config.grid.occupied_threshold_log_odds);
         for u in &self.update_log {
             let Some(&(_, pose)) = paths.get(u.instance).and_then(|path| path.get(taken[u.instance])) else { continue };
             taken[u.instance] += 1;

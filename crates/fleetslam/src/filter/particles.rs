@@ -64,7 +64,7 @@ impl ParticleFilter {
     /// A filter of `config.filter.particles` particles with empty maps and no robot
     /// instances yet.
     pub fn new(config: &Config) -> Self {
-        let empty = Particle { instances: Vec::new(), map: TiledGrid::new(config.grid.resolution_m), log_weight: 0.0 };
+        let empty = Particle { instances: Vec::new(), map: TiledGrid::with_threshold(config.grid.resolution_m, config.grid.occupied_threshold_log_odds), log_weight: 0.0 };
         ParticleFilter {
             particles: vec![empty; config.filter.particles],
             motion: MotionModel::new(config.motion.clone()),

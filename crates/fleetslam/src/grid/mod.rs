@@ -29,16 +29,44 @@ pub const CELL_SCALE: f32 = 1000.0;
 /// The largest log-odds magnitude a cell holds.
 pub const MAX_LOG_ODDS: f32 = i16::MAX as f32 / CELL_SCALE;
 
-/// A square of log-odds cells (thousandths); 0 means never observed.
+/// A square of log-odds cells (thousandths); 0 means never observed. Two bit masks,
+/// one row a `u16`, say which cells are observed and which are occupied (above the
+/// grid's threshold), so that the sensor model reads one cache line per tile.
 #[derive(Clone, Debug)]
+#[repr(C, align(64))]
 pub struct Tile {
+    known: [u16; TILE_SIZE],
+    occupied: [u16; TILE_SIZE],
     pub cells: [i16; TILE_SIZE * TILE_SIZE],
 }
 
+const _: () = assert!(TILE_SIZE <= 16, "a tile row's bit mask is a u16");
+
 impl Tile {
     fn empty() -> Self {
-        Tile { cells: [0; TILE_SIZE * TILE_SIZE] }
+        Tile { known: [0; TILE_SIZE], occupied: [0; TILE_SIZE], cells: [0; TILE_SIZE * TILE_SIZE] }
     }
+
+    /// Sets cell (col, row) to `v` and its bits.
+    #[inline]
+    fn set(&mut self, col: usize, row: usize, v: i16, occupied_above: f32) {
+        self.cells[(row << TILE_BITS) + col] = v;
+        let bit = 1u16 << col;
+        self.known[row] |= bit;
+        if v as f32 / CELL_SCALE > occupied_above {
+            self.occupied[row] |= bit;
+        } else {
+            self.occupied[row] &= !bit;
+        }
+    }
+}
+
+/// What the sensor model needs of a cell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CellState {
+    Unknown,
+    Free,
+    Occupied,
 }
 
 /// Log-odds in the cells' fixed point, saturated to what a cell holds.
@@ -62,6 +90,8 @@ pub type Cell = (i32, i32);
 #[derive(Clone, Debug)]
 pub struct TiledGrid {
     resolution_m: f64,
+    /// Cells above this log-odds are `Occupied` (`state`).
+    occupied_above: f32,
     /// Tile coordinate of slot (0, 0).
     tile_x0: i32,
     tile_y0: i32,
@@ -86,8 +116,39 @@ pub struct GridMemory {
 }
 
 impl TiledGrid {
+    /// An empty grid whose cells count as occupied above the default threshold.
     pub fn new(resolution_m: f64) -> Self {
-        TiledGrid { resolution_m, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0, slots: Vec::new() }
+        Self::with_threshold(resolution_m, crate::config::GridConfig::default().occupied_threshold_log_odds)
+    }
+
+    /// An empty grid whose cells count as occupied above `occupied_above` log-odds.
+    pub fn with_threshold(resolution_m: f64, occupied_above: f32) -> Self {
+        TiledGrid { resolution_m, occupied_above, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0, slots: Vec::new() }
+    }
+
+    /// The log-odds above which `state` says `Occupied`.
+    pub fn occupied_above(&self) -> f32 {
+        self.occupied_above
+    }
+
+    /// Whether a cell is unknown (never observed), free or occupied; the same as
+    /// comparing `get` with the threshold, from the tile's bit masks.
+    #[inline]
+    pub fn state(&self, cell: Cell) -> CellState {
+        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+        match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
+            Some(tile) => {
+                let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
+                if tile.known[row] >> col & 1 == 0 {
+                    CellState::Unknown
+                } else if tile.occupied[row] >> col & 1 == 1 {
+                    CellState::Occupied
+                } else {
+                    CellState::Free
+                }
+            }
+            None => CellState::Unknown,
+        }
     }
 
     pub fn resolution_m(&self) -> f64 {
@@ -182,8 +243,9 @@ impl TiledGrid {
             }
         };
         let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
-        let c = &mut tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize];
-        *c = added(*c, fixed(delta), fixed(clamp));
+        let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
+        let v = added(tile.cells[(row << TILE_BITS) + col], fixed(delta), fixed(clamp));
+        tile.set(col, row, v, self.occupied_above);
     }
 
     /// Adds `free` to every cell from `from` (included) to `to` (excluded) along a
@@ -193,6 +255,7 @@ impl TiledGrid {
     /// covered (`ensure_covers`); cells outside are skipped.
     pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
         let (free, end, clamp) = (fixed(free), fixed(end), fixed(clamp));
+        let occupied_above = self.occupied_above;
         let (mut x, mut y) = from;
         let dx = (to.0 - x).abs();
         let dy = -(to.1 - y).abs();
@@ -206,8 +269,9 @@ impl TiledGrid {
             // Walk while the line stays in this tile.
             loop {
                 let last = (x, y) == to;
-                let c = &mut tile.cells[(((y & TILE_MASK) as usize) << TILE_BITS) + (x & TILE_MASK) as usize];
-                *c = added(*c, if last { end } else { free }, clamp);
+                let (col, row) = ((x & TILE_MASK) as usize, (y & TILE_MASK) as usize);
+                let v = added(tile.cells[(row << TILE_BITS) + col], if last { end } else { free }, clamp);
+                tile.set(col, row, v, occupied_above);
                 if last {
                     return;
                 }
@@ -380,6 +444,27 @@ mod tests {
         assert_eq!((w, h, origin), (8, 4, (-3, 2)));
         assert_eq!(data[0], 1.0);
         assert_eq!(data[3 * w + 7], -1.0);
+    }
+
+    #[test]
+    fn the_bit_masks_agree_with_the_log_odds() {
+        let mut g = TiledGrid::with_threshold(0.05, 0.5);
+        for i in 0..3000 {
+            let c = (i * 7 % 61 - 30, i * 13 % 47 - 23);
+            g.add(c, if i % 3 == 0 { 0.85 } else { -0.4 }, 6.0);
+        }
+        g.ensure_covers((-40, -40), (40, 40));
+        g.add_beam((-35, -30), (33, 29), -0.4, 0.85, 6.0);
+        let mut seen = [0; 3];
+        for y in -45..45 {
+            for x in -45..45 {
+                let l = g.get((x, y));
+                let want = if l == 0.0 { CellState::Unknown } else if l > 0.5 { CellState::Occupied } else { CellState::Free };
+                assert_eq!(g.state((x, y)), want, "cell ({x}, {y}) at {l}");
+                seen[want as usize] += 1;
+            }
+        }
+        assert!(seen.iter().all(|&n| n > 50), "{seen:?}");
     }
 
     #[test]

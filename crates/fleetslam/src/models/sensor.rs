@@ -8,7 +8,7 @@
 
 use crate::config::{GridConfig, SensorConfig};
 use crate::geometry::Pose2;
-use crate::grid::TiledGrid;
+use crate::grid::{CellState, TiledGrid};
 use crate::models::scan::PreparedScan;
 
 #[derive(Clone, Debug)]
@@ -42,6 +42,8 @@ impl SensorModel {
     pub fn point_log_likelihood(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> f64 {
         let (cx, cy) = grid.cell_of(x_m, y_m);
         let res = grid.resolution_m();
+        // The tiles' occupied bits hold when the grid uses this model's threshold.
+        let same_threshold = grid.occupied_above() == self.occupied_threshold;
         let mut best_d2 = f64::INFINITY;
         let mut any_known = false;
         // Nearest cells first; stop once no farther cell can beat the best found.
@@ -49,12 +51,20 @@ impl SensorModel {
             if lower_bound_m * lower_bound_m > best_d2 {
                 break;
             }
-            let l = grid.get((cx + dx, cy + dy));
-            if l == 0.0 {
+            let state = if same_threshold {
+                grid.state((cx + dx, cy + dy))
+            } else {
+                match grid.get((cx + dx, cy + dy)) {
+                    l if l == 0.0 => CellState::Unknown,
+                    l if l > self.occupied_threshold => CellState::Occupied,
+                    _ => CellState::Free,
+                }
+            };
+            if state == CellState::Unknown {
                 continue;
             }
             any_known = true;
-            if l > self.occupied_threshold {
+            if state == CellState::Occupied {
                 let ox = (cx + dx) as f64 * res + 0.5 * res - x_m;
                 let oy = (cy + dy) as f64 * res + 0.5 * res - y_m;
                 best_d2 = best_d2.min(ox * ox + oy * oy);
