@@ -55,6 +55,12 @@ impl PyCarmenLog {
     fn source(&self) -> String {
         self.inner.source.clone()
     }
+    /// The log as CARMEN lines (ODOM, ROBOTLASER1 for laser `laser_id`, ROBOTSEEN),
+    /// in time order, without newlines.
+    #[pyo3(signature = (laser_id = 1, host = "fleetslam"))]
+    fn carmen_lines(&self, laser_id: u8, host: &str) -> PyResult<Vec<String>> {
+        fleetslam::io::lines::carmen_lines(&self.inner, laser_id, host).map_err(|e| LogFormatError::new_err(e.to_string()))
+    }
     #[getter]
     fn scan_count(&self) -> usize {
         self.inner.scans.len()
@@ -119,6 +125,15 @@ pub(crate) fn grid_memory_dict<'py>(py: Python<'py>, m: &fleetslam::grid::GridMe
     g.set_item("tile_bytes", m.tile_bytes)?;
     g.set_item("slot_bytes", m.slot_bytes)?;
     Ok(g)
+}
+
+/// Parses a piece of a CARMEN log (whole lines; the first is line `first_line` of
+/// `source`); a piece without scans is fine.
+#[pyfunction]
+#[pyo3(signature = (text, source = "piece", first_line = 1))]
+fn parse_carmen_piece(text: &str, source: &str, first_line: usize) -> PyResult<PyCarmenLog> {
+    let log = fleetslam::io::carmen::parse_carmen_piece(text, source, first_line).map_err(|e| LogFormatError::new_err(e.to_string()))?;
+    Ok(PyCarmenLog { inner: Arc::new(log) })
 }
 
 /// Reads a CARMEN log (.clf, .log, or their .gz forms).
@@ -290,6 +305,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(read_carmen, m)?)?;
+    m.add_function(wrap_pyfunction!(parse_carmen_piece, m)?)?;
     m.add_function(wrap_pyfunction!(log_from_arrays, m)?)?;
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;

@@ -16,6 +16,7 @@ create_exception!(_native, TeamDataError, PyValueError, "A team dataset that can
 fn team_err(e: TeamError) -> PyErr {
     match e {
         TeamError::Config(e) => ConfigError::new_err(e.to_string()),
+        TeamError::Parse(e) => crate::LogFormatError::new_err(e.to_string()),
         e => TeamDataError::new_err(e.to_string()),
     }
 }
@@ -51,15 +52,59 @@ impl PyTeamMapper {
         let data = py
             .allow_threads(|| logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, laser_id)).collect::<Result<Vec<_>, _>>())
             .map_err(to_py_err)?;
-        let spec = TeamSpec {
-            origin,
-            robot_radius_m,
-            detector_sigma_xy_m,
-            detector_sigma_theta_rad,
-            initial_poses: initial_poses.into_iter().map(|(k, (x, y, t))| (k, Pose2::new(x, y, t))).collect(),
-        };
+        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
         let inner = TeamMapper::new(data, spec, config).map_err(team_err)?;
         Ok(PyTeamMapper { inner })
+    }
+
+    /// An incremental team filter for the robots `names` (a networked node): no data
+    /// yet; feed it with `push_log`, in time batches (see the engine's
+    /// `TeamMapper::incremental`), `end_robot` and `finish`.
+    #[staticmethod]
+    #[pyo3(signature = (names, origin, robot_radius_m = 0.2, detector_sigma_xy_m = 0.03, detector_sigma_theta_rad = 0.02,
+                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config", has_odometry = true))]
+    #[allow(clippy::too_many_arguments)]
+    fn incremental(
+        names: Vec<String>,
+        origin: String,
+        robot_radius_m: f64,
+        detector_sigma_xy_m: f64,
+        detector_sigma_theta_rad: f64,
+        initial_poses: BTreeMap<String, (f64, f64, f64)>,
+        config_toml: &str,
+        config_source: &str,
+        has_odometry: bool,
+    ) -> PyResult<Self> {
+        let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
+        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
+        let inner = TeamMapper::incremental(names, spec, config, has_odometry).map_err(team_err)?;
+        Ok(PyTeamMapper { inner })
+    }
+
+    /// Pushes a piece of robot `robot`'s log (`parse_carmen_piece`); returns (scans,
+    /// detections) pushed.
+    fn push_log(&mut self, robot: usize, log: PyRef<'_, PyCarmenLog>) -> PyResult<(usize, usize)> {
+        self.inner.push_log(robot, &log.inner).map_err(team_err)
+    }
+
+    /// Robot `robot`'s data is complete.
+    fn end_robot(&mut self, robot: usize) -> PyResult<()> {
+        self.inner.end_robot(robot).map_err(team_err)
+    }
+
+    /// All data is in: the next steps drain the queues.
+    fn finish(&mut self) {
+        self.inner.finish()
+    }
+
+    #[getter]
+    fn is_open(&self) -> bool {
+        self.inner.is_open()
+    }
+
+    #[getter]
+    fn events_waiting(&self) -> usize {
+        self.inner.events_waiting()
     }
 
     /// Processes up to `max_work` events (scans and detections; once the data has
@@ -200,6 +245,16 @@ impl PyTeamMapper {
         d.set_item("particles", self.inner.filter().particles.len())?;
         d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;
         Ok(d)
+    }
+}
+
+fn spec(origin: String, robot_radius_m: f64, sigma_xy_m: f64, sigma_theta_rad: f64, initial_poses: BTreeMap<String, (f64, f64, f64)>) -> TeamSpec {
+    TeamSpec {
+        origin,
+        robot_radius_m,
+        detector_sigma_xy_m: sigma_xy_m,
+        detector_sigma_theta_rad: sigma_theta_rad,
+        initial_poses: initial_poses.into_iter().map(|(k, (x, y, t))| (k, Pose2::new(x, y, t))).collect(),
     }
 }
 

@@ -31,7 +31,7 @@ use crate::filter::rng::{mix64, stream};
 use crate::filter::{Motion, ParticleFilter, PathNode};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
-use crate::io::carmen::{CarmenLog, RobotSeen};
+use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::slam::{chain_by_motion, odometry_moves, scan_records, ScanRecord, SlamError};
 use crate::frontend::Lodometry;
 use rand::Rng;
@@ -113,6 +113,12 @@ pub enum TeamError {
     MissingInitialPoses(String),
     #[error("robot {0:?} has no scans")]
     NoScans(String),
+    #[error("robot index {0} is not in the team (team of {1})")]
+    NoSuchRobot(usize, usize),
+    #[error("robot {0:?} has ended its data; nothing more can be pushed for it")]
+    RobotEnded(String),
+    #[error(transparent)]
+    Parse(#[from] ParseError),
     #[error(transparent)]
     Config(#[from] ConfigError),
 }
@@ -169,6 +175,9 @@ pub struct Encounter {
     pub pose: Pose2,
     /// The line in the observer's log.
     pub line: usize,
+    /// Keys the join noise's random stream: (observer, index among its detections),
+    /// so it is the same whether the data comes whole or pushed piece by piece.
+    key: u64,
     /// Which instance of the observer reached it.
     pub instance: Option<InstanceKind>,
     pub outcome: Outcome,
@@ -204,6 +213,10 @@ struct Cursor {
 struct Robot {
     name: String,
     records: Vec<ScanRecord>,
+    /// All of its scans, once known (a complete log at once; pushed data at its end).
+    total_scans: Option<usize>,
+    /// Its detections so far (the next one's index among them).
+    detection_count: usize,
     front_end: Option<Lodometry>,
     has_odometry: bool,
     /// Stamp and motion-source pose of every scan read so far.
@@ -226,6 +239,31 @@ struct Robot {
 }
 
 impl Robot {
+    fn new(name: String, config: &Config, has_odometry: bool) -> Self {
+        let front_end = match config.input.motion {
+            MotionSource::Lodometry => Some(Lodometry::new(config.lodometry.clone())),
+            MotionSource::Odometry => None,
+        };
+        Robot {
+            name,
+            records: Vec::new(),
+            total_scans: None,
+            detection_count: 0,
+            front_end,
+            has_odometry,
+            stamps: Vec::new(),
+            motion_poses: Vec::new(),
+            kept: Vec::new(),
+            attached: Vec::new(),
+            pending: VecDeque::new(),
+            join: None,
+            causal: None,
+            acausal: None,
+            recent_seen: VecDeque::new(),
+            kept_masks: Vec::new(),
+        }
+    }
+
     fn kept_stamp(&self, p: usize) -> f64 {
         self.stamps[self.kept[p]]
     }
@@ -258,6 +296,10 @@ impl Robot {
         (causal.max(0) + acausal.max(0)) as usize
     }
 }
+
+/// (stamp, kind: 0 detection, 1 scan; robot, index in the robot's file order or
+/// the encounter's index) and the event.
+type EventKey = (f64, u8, usize, usize, Event);
 
 #[derive(Clone, Copy, Debug)]
 enum Event {
@@ -295,6 +337,11 @@ pub struct TeamMapper {
     robots: Vec<Robot>,
     encounters: Vec<Encounter>,
     events: Vec<Event>,
+    /// Events pushed since the last step, with their order key (stamp, kind, robot,
+    /// index): sorted and appended to `events` by the next step.
+    pushed: Vec<EventKey>,
+    /// More data may be pushed (an incremental mapper before `finish`).
+    open: bool,
     next_event: usize,
     draining: bool,
     finished: bool,
@@ -312,11 +359,41 @@ const JOIN_KEY: u64 = 0x4A4F_494E_0000_0000;
 
 impl TeamMapper {
     pub fn new(data: Vec<TeamRobotData>, spec: TeamSpec, config: Config) -> Result<Self, TeamError> {
+        let names: Vec<String> = data.iter().map(|d| d.name.clone()).collect();
+        let mut mapper = Self::incremental(names, spec, config, true)?;
+        if let Some(d) = data.iter().find(|d| d.records.is_empty()) {
+            return Err(TeamError::NoScans(d.name.clone()));
+        }
+        for (r, d) in data.into_iter().enumerate() {
+            mapper.robots[r].has_odometry = odometry_moves(&d.records);
+            mapper.robots[r].records.reserve(d.records.len());
+            for rec in d.records {
+                mapper.push_scan(r, rec)?;
+            }
+            for seen in d.detections {
+                mapper.push_detection(r, seen, &d.source)?;
+            }
+        }
+        mapper.finish();
+        mapper.sort_pushed();
+        Ok(mapper)
+    }
+
+    /// A team filter fed piece by piece (a networked node): a fixed team of robots
+    /// with no data yet. Push each robot's scans and detections with `push_scan` /
+    /// `push_detection` (or `push_log`); the events pushed between two steps form a
+    /// batch, sorted by (stamp, detections before scans, robot, file order) as the
+    /// complete logs would be. Batches must come in time order (every event of a
+    /// batch after every event of the batches before), and each robot's data in its
+    /// file order; then the filter sees the events in the order `new` gives them,
+    /// and with the same config reaches the same map. `end_robot` marks a robot's
+    /// data complete, `finish` all of it (then the queues drain). `has_odometry`:
+    /// whether the records carry odometry (a complete log says it by moving).
+    pub fn incremental(names: Vec<String>, spec: TeamSpec, config: Config, has_odometry: bool) -> Result<Self, TeamError> {
         config.validate("config")?;
-        if data.is_empty() {
+        if names.is_empty() {
             return Err(TeamError::NoRobots);
         }
-        let names: Vec<String> = data.iter().map(|d| d.name.clone()).collect();
         for (i, n) in names.iter().enumerate() {
             if names[..i].contains(n) {
                 return Err(TeamError::DuplicateRobot(n.clone()));
@@ -325,9 +402,6 @@ impl TeamMapper {
         if !names.contains(&spec.origin) {
             return Err(TeamError::UnknownOrigin(spec.origin.clone(), names.join(", ")));
         }
-        if let Some(d) = data.iter().find(|d| d.records.is_empty()) {
-            return Err(TeamError::NoScans(d.name.clone()));
-        }
         if config.team.mode == TeamMode::Known {
             let missing: Vec<&str> =
                 names.iter().filter(|n| !spec.initial_poses.contains_key(*n)).map(|n| n.as_str()).collect();
@@ -335,71 +409,16 @@ impl TeamMapper {
                 return Err(TeamError::MissingInitialPoses(missing.join(", ")));
             }
         }
-        let mut warnings = Vec::new();
-        let mut encounters = Vec::new();
-        let mut events: Vec<(f64, u8, usize, usize, Event)> = Vec::new();
-        let mut robots = Vec::with_capacity(data.len());
-        for (r, d) in data.into_iter().enumerate() {
-            for (i, rec) in d.records.iter().enumerate() {
-                events.push((rec.stamp_secs, 1, r, i, Event::Scan { robot: r, index: i }));
-            }
-            for seen in &d.detections {
-                let observed = names.iter().position(|n| *n == seen.observed);
-                let e = encounters.len();
-                let mut note = None;
-                if observed.is_none() {
-                    note = Some(format!("{}: line {}: ROBOTSEEN names {:?}, which is not a robot of the team", d.source, seen.line, seen.observed));
-                } else if observed == Some(r) {
-                    note = Some(format!("{}: line {}: ROBOTSEEN names the observer itself", d.source, seen.line));
-                }
-                if let Some(n) = &note {
-                    warnings.push(n.clone());
-                } else {
-                    events.push((seen.stamp_secs, 0, r, e, Event::Detection { robot: r, encounter: e }));
-                }
-                encounters.push(Encounter {
-                    stamp_secs: seen.stamp_secs,
-                    observer: r,
-                    observed: observed.filter(|&q| q != r),
-                    observed_name: seen.observed.clone(),
-                    pose: seen.observed_in_observer,
-                    line: seen.line,
-                    instance: None,
-                    outcome: Outcome::Unused,
-                    note,
-                });
-            }
-            let front_end = match config.input.motion {
-                MotionSource::Lodometry => Some(Lodometry::new(config.lodometry.clone())),
-                MotionSource::Odometry => None,
-            };
-            robots.push(Robot {
-                name: d.name,
-                has_odometry: odometry_moves(&d.records),
-                stamps: Vec::with_capacity(d.records.len()),
-                motion_poses: Vec::with_capacity(d.records.len()),
-                records: d.records,
-                front_end,
-                kept: Vec::new(),
-                attached: Vec::new(),
-                pending: VecDeque::new(),
-                join: None,
-                causal: None,
-                acausal: None,
-                recent_seen: VecDeque::new(),
-                kept_masks: Vec::new(),
-            });
-        }
-        // Time order; at one stamp, detections before scans (so a detection is
-        // attached to the scan taken with it), then robot and file order.
-        events.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)).then(a.3.cmp(&b.3)));
+        let robots = names.into_iter().map(|n| Robot::new(n, &config, has_odometry)).collect();
         let filter = ParticleFilter::new(&config);
         Ok(TeamMapper {
-            events: events.into_iter().map(|e| e.4).collect(),
+            events: Vec::new(),
+            pushed: Vec::new(),
+            open: true,
             config,
             spec,
             robots,
-            encounters,
+            encounters: Vec::new(),
             next_event: 0,
             draining: false,
             finished: false,
@@ -407,8 +426,116 @@ impl TeamMapper {
             map_from_world: None,
             timings: Vec::new(),
             deferred: Vec::new(),
-            warnings,
+            warnings: Vec::new(),
         })
+    }
+
+    fn robot_mut(&mut self, r: usize) -> Result<&mut Robot, TeamError> {
+        let n = self.robots.len();
+        let robot = self.robots.get_mut(r).ok_or(TeamError::NoSuchRobot(r, n))?;
+        if robot.total_scans.is_some() {
+            return Err(TeamError::RobotEnded(robot.name.clone()));
+        }
+        Ok(robot)
+    }
+
+    /// Robot r's next scan (in its file order).
+    pub fn push_scan(&mut self, r: usize, record: ScanRecord) -> Result<(), TeamError> {
+        let robot = self.robot_mut(r)?;
+        let i = robot.records.len();
+        let stamp = record.stamp_secs;
+        robot.records.push(record);
+        self.pushed.push((stamp, 1, r, i, Event::Scan { robot: r, index: i }));
+        Ok(())
+    }
+
+    /// Robot r's next ROBOTSEEN line; `source` names its log in notes. One that names
+    /// no robot of the team, or the observer itself, is recorded with a warning and
+    /// not used.
+    pub fn push_detection(&mut self, r: usize, seen: RobotSeen, source: &str) -> Result<(), TeamError> {
+        let robot = self.robot_mut(r)?;
+        let key = ((r as u64) << 32) | robot.detection_count as u64;
+        robot.detection_count += 1;
+        let observed = self.robots.iter().position(|x| x.name == seen.observed);
+        let e = self.encounters.len();
+        let note = if observed.is_none() {
+            Some(format!("{source}: line {}: ROBOTSEEN names {:?}, which is not a robot of the team", seen.line, seen.observed))
+        } else if observed == Some(r) {
+            Some(format!("{source}: line {}: ROBOTSEEN names the observer itself", seen.line))
+        } else {
+            None
+        };
+        match &note {
+            Some(n) => self.warnings.push(n.clone()),
+            None => self.pushed.push((seen.stamp_secs, 0, r, e, Event::Detection { robot: r, encounter: e })),
+        }
+        self.encounters.push(Encounter {
+            stamp_secs: seen.stamp_secs,
+            observer: r,
+            observed: observed.filter(|&q| q != r),
+            observed_name: seen.observed,
+            pose: seen.observed_in_observer,
+            line: seen.line,
+            key,
+            instance: None,
+            outcome: Outcome::Unused,
+            note,
+        });
+        Ok(())
+    }
+
+    /// A piece of robot r's log (see `parse_carmen_piece`): its scans of the
+    /// configured laser, with their odometry, and its detections. Returns (scans,
+    /// detections) pushed.
+    pub fn push_log(&mut self, r: usize, log: &CarmenLog) -> Result<(usize, usize), TeamError> {
+        self.robot_mut(r)?;
+        let scans = log.scans_of(self.config.input.laser_id);
+        let odometry = log.scan_odometry(&scans)?;
+        let n = scans.len();
+        for (scan, odom) in scans.into_iter().zip(odometry) {
+            self.push_scan(r, ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })?;
+        }
+        for seen in &log.detections {
+            self.push_detection(r, seen.clone(), &log.source)?;
+        }
+        Ok((n, log.detections.len()))
+    }
+
+    /// Robot r's data is complete: what it pushed is all there is.
+    pub fn end_robot(&mut self, r: usize) -> Result<(), TeamError> {
+        let robot = self.robot_mut(r)?;
+        robot.total_scans = Some(robot.records.len());
+        Ok(())
+    }
+
+    /// All data is in: every robot ends, and once the pushed events are processed the
+    /// queues drain.
+    pub fn finish(&mut self) {
+        for robot in &mut self.robots {
+            robot.total_scans.get_or_insert(robot.records.len());
+        }
+        self.open = false;
+    }
+
+    /// Whether more data may be pushed.
+    pub fn is_open(&self) -> bool {
+        self.open
+    }
+
+    /// Events pushed and not yet processed.
+    pub fn events_waiting(&self) -> usize {
+        self.events.len() - self.next_event + self.pushed.len()
+    }
+
+    /// The pushed batch in the order of the complete logs, after the events before.
+    fn sort_pushed(&mut self) {
+        if self.pushed.is_empty() {
+            return;
+        }
+        // Time order; at one stamp, detections before scans (so a detection is
+        // attached to the scan taken with it), then robot and file order.
+        self.pushed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)).then(a.3.cmp(&b.3)));
+        self.events.extend(self.pushed.drain(..).map(|e| e.4));
     }
 
     pub fn config(&self) -> &Config {
@@ -423,9 +550,9 @@ impl TeamMapper {
         self.finished
     }
 
-    /// Events (scans and detections) in all.
+    /// Events (scans and detections) in all (so far, for an incremental mapper).
     pub fn event_count(&self) -> usize {
-        self.events.len()
+        self.events.len() + self.pushed.len()
     }
 
     pub fn events_read(&self) -> usize {
@@ -434,7 +561,9 @@ impl TeamMapper {
 
     /// Processes up to `max_work` events (or, once the data has ended, drain cycles);
     /// returns how many events were read.
+    /// An incremental mapper stops at the end of what was pushed until `finish`.
     pub fn step(&mut self, max_work: usize) -> usize {
+        self.sort_pushed();
         let start = self.next_event;
         for _ in 0..max_work {
             if self.next_event < self.events.len() {
@@ -448,6 +577,8 @@ impl TeamMapper {
                     }
                     Event::Scan { robot, index } => self.on_scan(robot, index),
                 }
+            } else if self.open {
+                break;
             } else if !self.finished {
                 if !self.draining {
                     self.end_of_data();
@@ -759,12 +890,12 @@ impl TeamMapper {
     fn try_join(&mut self, r: usize, kind: InstanceKind, e: usize, final_try: bool) -> bool {
         let enc = &self.encounters[e];
         let Some(q) = enc.observed else { return true };
-        let (t, measured) = (enc.stamp_secs, enc.pose);
+        let (t, measured, key) = (enc.stamp_secs, enc.pose, enc.key);
         let tolerance = self.config.team.join_time_s;
         let observed = &self.robots[q];
         let later_scan_read = observed.kept.last().is_some_and(|&i| observed.stamps[i] >= t)
             || observed.stamps.last().is_some_and(|&s| s > t + tolerance)
-            || observed.stamps.len() == observed.records.len();
+            || observed.total_scans == Some(observed.stamps.len());
         if !later_scan_read && !final_try {
             return false;
         }
@@ -815,7 +946,7 @@ impl TeamMapper {
             .iter()
             .enumerate()
             .map(|(i, part)| {
-                let mut rng = stream(seed, JOIN_KEY ^ mix64(e as u64), i as u64);
+                let mut rng = stream(seed, JOIN_KEY ^ mix64(key), i as u64);
                 let mut n = || -> f64 { rng.sample(StandardNormal) };
                 let noisy = Pose2::new(measured.x + sxy * n(), measured.y + sxy * n(), measured.theta + sth * n());
                 part.instances[observer_instance].pose * observer_to_t * noisy * t_to_observed_scan

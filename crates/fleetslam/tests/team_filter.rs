@@ -359,3 +359,59 @@ fn the_same_seed_gives_the_same_team_result() {
         assert_eq!(format!("{:?}", a.trajectory(r)), format!("{:?}", b.trajectory(r)));
     }
 }
+
+/// The team's data pushed piece by piece, in time batches (as a networked node
+/// releases it), with partial steps in between: the same joins, trajectories and
+/// weights as the complete logs, bit for bit.
+#[test]
+fn incremental_mapper_equals_the_offline_one() {
+    for mode in [TeamMode::Virtual, TeamMode::Join] {
+        let offline = run(mode, team());
+        let mut config = Config::default();
+        config.filter.particles = 20;
+        config.team.mode = mode;
+        let data = team();
+        let names: Vec<String> = data.iter().map(|d| d.name.clone()).collect();
+        let mut mapper = TeamMapper::incremental(names, spec(), config, true).unwrap();
+        let (mut next_scan, mut next_seen) = (vec![0usize; data.len()], vec![0usize; data.len()]);
+        // Batches end at uneven times; a batch takes every event before its end.
+        let mut end = 100.0;
+        while end < 100.0 + DURATION_S + 2.0 {
+            end += 0.7 + 0.45 * (end * 3.1).sin().abs();
+            for (r, d) in data.iter().enumerate() {
+                while next_seen[r] < d.detections.len() && d.detections[next_seen[r]].stamp_secs < end {
+                    mapper.push_detection(r, d.detections[next_seen[r]].clone(), &d.source).unwrap();
+                    next_seen[r] += 1;
+                }
+                while next_scan[r] < d.records.len() && d.records[next_scan[r]].stamp_secs < end {
+                    mapper.push_scan(r, d.records[next_scan[r]].clone()).unwrap();
+                    next_scan[r] += 1;
+                }
+                if next_scan[r] == d.records.len() && next_seen[r] == d.detections.len() && r == 2 {
+                    mapper.end_robot(r).ok();
+                }
+            }
+            mapper.step(7);
+            assert!(!mapper.done());
+        }
+        assert!(mapper.push_scan(2, data[2].records[0].clone()).is_err(), "c has ended");
+        assert!(mapper.push_scan(9, data[2].records[0].clone()).is_err(), "no robot 9");
+        mapper.finish();
+        while !mapper.done() {
+            mapper.step(50);
+        }
+        assert_eq!(mapper.event_count(), offline.event_count());
+        for r in 0..3 {
+            assert_eq!(mapper.trajectory(r), offline.trajectory(r), "{mode:?}: robot {r}'s trajectory");
+        }
+        // Encounters are numbered in push order; compare them by observer and time.
+        let outcomes = |m: &TeamMapper| {
+            let mut v: Vec<_> = m.encounters().iter().map(|e| (e.observer, e.stamp_secs.to_bits(), e.outcome, e.instance)).collect();
+            v.sort_by_key(|x| (x.0, x.1));
+            v
+        };
+        assert_eq!(outcomes(&mapper), outcomes(&offline));
+        let weights = |m: &TeamMapper| m.filter().particles.iter().map(|p| p.log_weight).collect::<Vec<_>>();
+        assert_eq!(weights(&mapper), weights(&offline));
+    }
+}

@@ -168,9 +168,24 @@ pub fn read_carmen(path: &Path) -> Result<CarmenLog, ParseError> {
 ///
 /// # Errors
 /// As [`read_carmen`]; the first malformed line ends the parse.
-pub fn parse_carmen<R: BufRead>(mut reader: R, source: &str) -> Result<CarmenLog, ParseError> {
+pub fn parse_carmen<R: BufRead>(reader: R, source: &str) -> Result<CarmenLog, ParseError> {
+    parse_lines(reader, source, 1, true)
+}
+
+/// Parses a piece of a CARMEN log: `text` holds whole lines, the first of which is
+/// line `first_line` of `source` (so messages and `line` fields name the real line).
+/// Unlike [`parse_carmen`], a piece without scans is no error (a networked node
+/// receives a log record by record); PARAMs apply to the piece's scans only.
+///
+/// # Errors
+/// [`ParseError::Field`] for a malformed line.
+pub fn parse_carmen_piece(text: &str, source: &str, first_line: usize) -> Result<CarmenLog, ParseError> {
+    parse_lines(io::Cursor::new(text.as_bytes()), source, first_line, false)
+}
+
+fn parse_lines<R: BufRead>(mut reader: R, source: &str, first_line: usize, need_scans: bool) -> Result<CarmenLog, ParseError> {
     let mut parser = LogParser {
-        log: CarmenLog { source: source.to_string(), ..CarmenLog::default() },
+        log: CarmenLog { source: source.to_string(), line_count: first_line.saturating_sub(1), ..CarmenLog::default() },
         fixups: Vec::new(),
         param_lines: BTreeMap::new(),
         tokens_capacity: 16,
@@ -205,7 +220,7 @@ pub fn parse_carmen<R: BufRead>(mut reader: R, source: &str) -> Result<CarmenLog
         }
         parser.line(&buf)?;
     }
-    parser.finish()
+    parser.finish(need_scans)
 }
 
 impl CarmenLog {
@@ -404,8 +419,8 @@ impl LogParser {
         }
     }
 
-    fn finish(mut self) -> Result<CarmenLog, ParseError> {
-        if self.log.scans.is_empty() {
+    fn finish(mut self, need_scans: bool) -> Result<CarmenLog, ParseError> {
+        if need_scans && self.log.scans.is_empty() {
             let source = &self.log.source;
             let message = if self.log.line_count == 0 {
                 format!("empty file: no laser scans in {source}")

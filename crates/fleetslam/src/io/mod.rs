@@ -1,2 +1,3 @@
 pub mod arrays;
 pub mod carmen;
+pub mod lines;

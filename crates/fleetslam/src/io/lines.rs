@@ -1,0 +1,79 @@
+//! A log back as CARMEN lines (a bag replayed by a networked node goes over the
+//! wire, and into the node's logs, in the same text form as a CARMEN log).
+
+use crate::io::carmen::{CarmenLog, ParseError};
+use crate::sim::output::{odom_line, robotlaser_line, robotseen_line, BeamGeometry};
+
+/// The log's ODOM records, one laser's scans (as ROBOTLASER lines with their
+/// odometry, the message's own or interpolated) and its ROBOTSEEN detections, one
+/// line each (no newline), in time order; at one stamp ODOM, then ROBOTSEEN, then the
+/// scan. The reader gives back the same records (ranges to the millimetre).
+///
+/// # Errors
+/// As [`CarmenLog::scan_odometry`]: a scan with no odometry at all.
+pub fn carmen_lines(log: &CarmenLog, laser_id: u8, host: &str) -> Result<Vec<String>, ParseError> {
+    let scans = log.scans_of(laser_id);
+    let odometry = log.scan_odometry(&scans)?;
+    let mut lines: Vec<(f64, u8, String)> = Vec::with_capacity(scans.len() + log.odometry.len() + log.detections.len());
+    for o in &log.odometry {
+        let mut s = String::new();
+        odom_line(&mut s, &o.pose, 0.0, 0.0, o.stamp_secs, host);
+        lines.push((o.stamp_secs, 0, s));
+    }
+    for d in &log.detections {
+        let mut s = String::new();
+        robotseen_line(&mut s, &d.observed, &d.observed_in_observer, d.stamp_secs, host);
+        lines.push((d.stamp_secs, 1, s));
+    }
+    for (scan, odom_from_robot) in scans.into_iter().zip(odometry) {
+        let n = scan.ranges_m.len();
+        let geometry = BeamGeometry {
+            start_angle_rad: scan.angle_min_rad,
+            field_of_view_rad: scan.angle_increment_rad * n.saturating_sub(1) as f64,
+            resolution_rad: scan.angle_increment_rad,
+            max_range_m: scan.max_range_m,
+        };
+        let ranges: Vec<f64> = scan.ranges_m.iter().map(|&r| f64::from(r)).collect();
+        let odom_from_laser = odom_from_robot * scan.robot_from_laser;
+        let mut s = String::new();
+        robotlaser_line(&mut s, &geometry, &ranges, &odom_from_laser, &odom_from_robot, 0.0, 0.0, scan.stamp_secs, host);
+        lines.push((scan.stamp_secs, 2, s));
+    }
+    lines.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    Ok(lines.into_iter().map(|(_, _, s)| s.trim_end().to_string()).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::io::carmen::parse_carmen_piece;
+
+    #[test]
+    fn lines_read_back_as_the_same_records() {
+        let text = "ODOM 0.0 0.0 0.0 0 0 0 1.0 h 1.0\n\
+                    ROBOTLASER1 0 -1.5707963 3.1415926 1.5707963 20.0 0.01 0 3 1.0 2.0 20.0 0 0.1 0 0 0.0 0.0 0.0 0 0 0 0 0 1.5 h 1.5\n\
+                    ROBOTSEEN b 1.0 0.5 0.2 1.6 h 1.6\n\
+                    ODOM 1.0 0.0 0.0 0 0 0 2.0 h 2.0\n";
+        let log = parse_carmen_piece(text, "t.clf", 1).unwrap();
+        let lines = carmen_lines(&log, 1, "h").unwrap();
+        assert_eq!(lines.len(), 4);
+        assert!(lines[1].starts_with("ROBOTLASER1 ") && lines[2].starts_with("ROBOTSEEN b "), "{lines:?}");
+        let back = parse_carmen_piece(&(lines.join("\n") + "\n"), "back.clf", 1).unwrap();
+        assert_eq!(back.scans.len(), 1);
+        let (a, b) = (&log.scans[0], &back.scans[0]);
+        assert_eq!(a.ranges_m, b.ranges_m);
+        assert!((a.angle_min_rad - b.angle_min_rad).abs() < 1e-8 && (a.angle_increment_rad - b.angle_increment_rad).abs() < 1e-8);
+        assert!((a.robot_from_laser.x - b.robot_from_laser.x).abs() < 1e-6);
+        assert_eq!(back.detections[0].observed, "b");
+        assert_eq!(back.odometry.len(), 2);
+    }
+
+    #[test]
+    fn a_piece_without_scans_is_no_error_and_keeps_its_line_numbers() {
+        let log = parse_carmen_piece("ODOM 0 0 0 0 0 0 1.0 h 1.0\n", "t.clf", 41).unwrap();
+        assert_eq!(log.odometry[0].line, 41);
+        let e = parse_carmen_piece("ODOM 0 0 zero 0 0 0 1.0 h 1.0\n", "t.clf", 7).unwrap_err();
+        assert!(e.to_string().starts_with("t.clf:7: ODOM"), "{e}");
+    }
+}
