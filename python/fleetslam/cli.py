@@ -264,6 +264,55 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
+def _cmd_node(args: argparse.Namespace) -> int:
+    import math
+
+    from fleetslam.config import load_config
+    from fleetslam.net.node import Node, NodeOptions, ZenohMissing
+    from fleetslam.net.source import ReplaySource
+    from fleetslam.net.wire import check_name
+
+    bad = _bad_filter_options(args)
+    for name, what in [(args.robot, "--robot"), (args.team, "--team")] + [(r, "--robots") for r in args.robots or []]:
+        bad = bad or check_name(name, what)
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        bad = bad or "--rate must be a positive number"
+    for flag in ("publish_period", "fsync_interval", "cycle_budget", "max_lag"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            bad = bad or f"--{flag.replace('_', '-')} must be a positive number of seconds"
+    if args.source is not None and not args.source.exists():
+        bad = bad or f"{args.source}: no such file or folder (--source)"
+    if bad:
+        return _error(bad)
+    try:
+        config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
+        opts = NodeOptions(
+            robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
+            connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
+            publish_period_s=args.publish_period, fsync_interval_s=args.fsync_interval, cycle_budget_s=args.cycle_budget,
+            max_lag_s=args.max_lag, linger_s=args.linger,
+        )
+        args.data.mkdir(parents=True, exist_ok=True)
+        source = None
+        if args.source is not None:
+            source = ReplaySource(args.source, args.robot, args.rate, laser_id=int(parse_laser(config)))
+        node = Node(opts, source)
+    except _input_errors() + (ZenohMissing,) as e:
+        return _error(str(e))
+    except OSError as e:
+        return _os_error(e)
+    if not args.quiet:
+        print(f"node {args.robot} of team {args.team}: robots {', '.join(node.robots)}; data in {args.data}/", file=sys.stderr)
+    return node.run()
+
+
+def parse_laser(config_toml: str) -> int:
+    from fleetslam.config import parse_toml
+
+    return int(parse_toml(config_toml)["input"]["laser_id"])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleetslam", description="Multi-robot 2D laser SLAM with particle filters.")
     parser.add_argument("--version", action="version", version=f"fleetslam {__version__}")
@@ -300,6 +349,38 @@ def build_parser() -> argparse.ArgumentParser:
                    "path (/<robot>/path) and the map -> <robot>/odom transforms (/tf_static) to a ROS 2 MCAP file")
     _add_live_options(p)
     p.set_defaults(func=_cmd_team)
+
+    p = sub.add_parser("node", help="one robot's node of a team mapping together over Zenoh: publishes its records, "
+                       "logs everyone's, runs the team filter on-line")
+    p.add_argument("--robot", required=True, metavar="NAME", help="this node's robot (its log is DIR/NAME.clf)")
+    p.add_argument("--team", required=True, metavar="TEAM", help="the team name: key expressions fleetslam/TEAM/..., "
+                   "and payloads of other teams are refused")
+    p.add_argument("--data", required=True, type=Path, metavar="DIR", help="folder of every robot's log, a team dataset "
+                   "(`fleetslam team DIR` replays it); the node's own outputs go to DIR/node/")
+    p.add_argument("--source", type=Path, metavar="LOG|BAG", help="replay this robot's records from a CARMEN log or a bag "
+                   "(without it the node only listens, maps and serves)")
+    p.add_argument("--rate", type=float, default=1.0, metavar="X", help="replay at X times real time (default 1)")
+    p.add_argument("--connect", nargs="+", action="extend", metavar="ENDPOINT", help="Zenoh endpoints to connect to, "
+                   "e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7448")
+    p.add_argument("--robots", nargs="+", action="extend", metavar="NAME", help="the team's robots (default: the logs "
+                   "beside --source, else asked of a teammate)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a Zenoh config (JSON5) for TLS, access control, "
+                   "... (default: peer mode, multicast scouting off)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
+    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
+    p.add_argument("--publish-period", type=float, default=1.0, metavar="SECS", help="publish the map, poses and "
+                   "encounters this often (default 1)")
+    p.add_argument("--fsync-interval", type=float, default=0.1, metavar="SECS", help="write and fsync the logs' new "
+                   "lines this often (default 0.1)")
+    p.add_argument("--cycle-budget", type=float, default=0.05, metavar="SECS", help="team filter time per cycle (default 0.05)")
+    p.add_argument("--max-lag", type=float, default=10.0, metavar="SECS", help="a robot silent this long stops holding "
+                   "the filter back (default 10)")
+    p.add_argument("--linger", type=float, metavar="SECS", help="exit this long after the team's data is all mapped "
+                   "(default: serve until interrupted)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+    p.set_defaults(func=_cmd_node)
 
     p = sub.add_parser("demo", help="simulate the built-in 4-robot team, map it, score it, and write a report")
     p.add_argument("-o", "--output", metavar="OUTDIR", type=Path, default=Path("fleetslam-demo"),
