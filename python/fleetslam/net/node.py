@@ -577,6 +577,8 @@ class Node:
         run["config"] = self.config
         run["interrupted"] = not self.mapper.done
         (self.outdir / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+        # Publish-to-fsynced-in-this-log latency of every teammate record, for benchmarks.
+        np.save(self.outdir / "latencies_s.npy", np.asarray(self.latencies_s, dtype=np.float64))
         self._write_status()
         try:
             self.session.close()
