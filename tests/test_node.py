@@ -224,6 +224,7 @@ def test_payloads_are_checked():
     assert wire.decode_records(good, TEAM, ROBOTS, "robot0").lines
     cases = {
         b"[]": "malformed",
+        b"[" * 100_000: "malformed",
         good.replace(b'"alpha"', b'"beta"'): "foreign_team",
         good: "unknown_robot",  # on another robot's key
         good.replace(b'"seq":0', b'"seq":-1'): "malformed",

@@ -122,7 +122,7 @@ def decode_records(payload: bytes, team: str, robots, key_robot: Optional[str] =
         raise Refused("malformed", f"payload of {len(payload)} bytes (most {MAX_PAYLOAD_BYTES})")
     try:
         d = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         raise Refused("malformed", "payload is not JSON") from None
     if not isinstance(d, dict) or d.get("v") != PROTOCOL:
         raise Refused("malformed", f"not a records payload of protocol {PROTOCOL}")
