@@ -37,6 +37,7 @@ use crate::slam::{chain_by_motion, odometry_moves, scan_records, ScanRecord, Sla
 use crate::frontend::Lodometry;
 use rand::Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
@@ -245,6 +246,9 @@ struct Robot {
     /// This robot's detections of others in the last `[team] detection_mask_s`:
     /// (stamp, the seen robot's centre in this robot's frame).
     recent_seen: VecDeque<(f64, Pose2)>,
+    /// Front-end results computed ahead of the filter (scan index, motion-source
+    /// pose, the detection discs masked out of the scan), oldest first.
+    ahead: VecDeque<(usize, Pose2, Vec<(f64, f64, f64)>)>,
     /// Per kept position, the discs (robot frame) its scan is masked with.
     kept_masks: Vec<Vec<(f64, f64, f64)>>,
 }
@@ -271,6 +275,7 @@ impl Robot {
             causal: None,
             acausal: None,
             recent_seen: VecDeque::new(),
+            ahead: VecDeque::new(),
             kept_masks: Vec::new(),
         }
     }
@@ -579,6 +584,7 @@ impl TeamMapper {
     pub fn step(&mut self, max_work: usize) -> usize {
         self.sort_pushed();
         let start = self.next_event;
+        self.run_front_ends_ahead(max_work);
         for _ in 0..max_work {
             if self.next_event < self.events.len() {
                 let event = self.events[self.next_event];
@@ -614,6 +620,59 @@ impl TeamMapper {
         self.next_event - start
     }
 
+    /// Runs the front ends over the scans of the next `max_work` events ahead of the
+    /// filter, every robot's on its own thread (`[filter] parallel`): a robot's front
+    /// end depends only on its own scans and detections, so the results are those of
+    /// running it scan by scan in `on_scan`.
+    fn run_front_ends_ahead(&mut self, max_work: usize) {
+        if !self.config.filter.parallel || self.config.input.motion != MotionSource::Lodometry {
+            return;
+        }
+        let window = &self.events[self.next_event..(self.next_event + max_work).min(self.events.len())];
+        let mut todo: Vec<Vec<Event>> = vec![Vec::new(); self.robots.len()];
+        for &e in window {
+            match e {
+                Event::Detection { robot, .. } | Event::Scan { robot, .. } => todo[robot].push(e),
+            }
+        }
+        if todo.iter().filter(|t| t.iter().any(|e| matches!(e, Event::Scan { .. }))).count() < 2 {
+            return; // one robot's scans: nothing to run side by side
+        }
+        let (team, radius, encounters) = (&self.config.team, self.spec.robot_radius_m, &self.encounters);
+        let sensor = &self.config.sensor;
+        self.robots.par_iter_mut().zip(todo).for_each(|(robot, events)| {
+            let done = robot.ahead.back().map(|a| a.0 as isize).unwrap_or(robot.stamps.len() as isize - 1);
+            let mut seen = robot.recent_seen.clone();
+            let Robot { front_end, records, ahead, has_odometry, .. } = robot;
+            let Some(front_end) = front_end.as_mut() else { return };
+            for e in events {
+                match e {
+                    Event::Detection { encounter, .. } => {
+                        let e = &encounters[encounter];
+                        seen.push_back((e.stamp_secs, e.pose));
+                    }
+                    Event::Scan { index, .. } => {
+                        let record = &records[index];
+                        let stamp = record.stamp_secs;
+                        while seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
+                            seen.pop_front();
+                        }
+                        if index as isize <= done {
+                            continue;
+                        }
+                        let discs = detection_discs(&seen, stamp, team, radius);
+                        let mut scan = record.prepare(sensor);
+                        if !discs.is_empty() {
+                            scan = scan.without_points_near(&discs);
+                        }
+                        let pose = front_end.push(stamp, has_odometry.then_some(record.odom), &scan);
+                        ahead.push_back((index, pose, discs));
+                    }
+                }
+            }
+        });
+    }
+
     /// One scan arrives: front end, decimation, queue, and (when its robot is in the
     /// map) one causal and one acausal update of that robot.
     fn on_scan(&mut self, r: usize, i: usize) {
@@ -626,16 +685,22 @@ impl TeamMapper {
         while robot.recent_seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
             robot.recent_seen.pop_front();
         }
-        let discs = detection_discs(&robot.recent_seen, stamp, team, self.spec.robot_radius_m);
-        let pose = match &mut robot.front_end {
-            Some(front_end) => {
-                let mut scan = record.prepare(sensor);
-                if !discs.is_empty() {
-                    scan = scan.without_points_near(&discs);
-                }
-                front_end.push(record.stamp_secs, robot.has_odometry.then_some(record.odom), &scan)
+        let (pose, discs) = match robot.ahead.front() {
+            Some(a) if a.0 == i => robot.ahead.pop_front().map(|(_, pose, discs)| (pose, discs)).unwrap_or_default(),
+            _ => {
+                let discs = detection_discs(&robot.recent_seen, stamp, team, self.spec.robot_radius_m);
+                let pose = match &mut robot.front_end {
+                    Some(front_end) => {
+                        let mut scan = record.prepare(sensor);
+                        if !discs.is_empty() {
+                            scan = scan.without_points_near(&discs);
+                        }
+                        front_end.push(record.stamp_secs, robot.has_odometry.then_some(record.odom), &scan)
+                    }
+                    None => record.odom,
+                };
+                (pose, discs)
             }
-            None => record.odom,
         };
         robot.stamps.push(record.stamp_secs);
         robot.motion_poses.push(pose);

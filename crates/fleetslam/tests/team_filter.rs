@@ -428,3 +428,22 @@ fn incremental_mapper_equals_the_offline_one() {
         assert_eq!(weights(&mapper), weights(&offline));
     }
 }
+
+#[test]
+fn parallel_and_serial_team_runs_are_identical() {
+    // In parallel, the robots' front ends run side by side ahead of the filter and
+    // the particles are updated on several threads; the result must not change.
+    let run_with = |parallel: bool, chunk: usize| {
+        let mut config = Config::default();
+        config.filter.particles = 20;
+        config.filter.parallel = parallel;
+        let mut mapper = TeamMapper::new(team(), spec(), config).unwrap();
+        while !mapper.done() {
+            mapper.step(chunk);
+        }
+        (0..3).map(|r| format!("{:?}", mapper.trajectory(r))).collect::<Vec<_>>()
+    };
+    let serial = run_with(false, 50);
+    assert_eq!(run_with(true, 50), serial);
+    assert_eq!(run_with(true, 7), serial);
+}
