@@ -6,7 +6,7 @@
 //! trajectory are available at any moment.
 
 use crate::config::{Config, ConfigError, MotionSource, SensorConfig};
-use crate::filter::{Motion, ParticleFilter, PathNode};
+use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
@@ -86,6 +86,8 @@ pub struct SingleRobotMapper {
     /// Index of the last scan that entered the filter.
     last_used: Option<usize>,
     update_secs: Vec<f64>,
+    /// The best particle's map as drawn last.
+    drawn: std::sync::Mutex<Option<DrawnMap>>,
     /// The log's detections of other robots (stamp, pose in this robot's frame): they
     /// mask the other robots out of this robot's scans (`[team] detection_mask_s`).
     seen: Vec<(f64, Pose2)>,
@@ -118,6 +120,7 @@ impl SingleRobotMapper {
             next: 0,
             last_used: None,
             update_secs: Vec::new(),
+            drawn: std::sync::Mutex::new(None),
             seen: Vec::new(),
         }
     }
@@ -227,16 +230,23 @@ impl SingleRobotMapper {
     }
 
     /// The best particle's map, with whole beams: its own map when the particles
-    /// trace whole beams, else drawn anew along its path (`[grid] particle_free_m`).
+    /// trace whole beams, else drawn anew along its path (`[grid] particle_free_m`;
+    /// kept between calls, see `DrawnMap`).
     pub fn best_map(&self) -> TiledGrid {
         if self.config.grid.particle_free_m.is_infinite() {
             return self.filter.best().map.clone();
         }
-        let mut grid = TiledGrid::with_threshold(self.config.grid.resolution_m, self.config.grid.occupied_threshold_log_odds);
-        for (tag, pose) in self.best_path() {
-            integrate_scan(&mut grid, &self.config.grid, &pose, &self.prepare(tag as usize));
-        }
-        grid
+        let grid = &self.config.grid;
+        let empty = || TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
+        let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
+        let map = drawn.get_or_insert_with(|| DrawnMap::new(empty())).catch_up(
+            empty,
+            self.update_secs.len(),
+            |_| 0,
+            self.filter.best(),
+            |map, _, tag, pose, _| integrate_scan(map, grid, pose, &self.prepare(tag as usize)),
+        );
+        map.clone()
     }
 
     pub fn grid_memory(&self) -> GridMemory {
@@ -411,6 +421,23 @@ mod tests {
         assert!(!cells.iter().any(|&l| l < 0.0), "end points only: no free cells in the particle's map");
         let (cells, ..) = mapper.best_map().to_dense();
         assert!(cells.iter().filter(|&&l| l < 0.0).count() > 1000, "the map written out has free space");
+    }
+
+    #[test]
+    fn a_map_drawn_along_the_way_equals_one_drawn_at_the_end() {
+        // The drawing kept between calls (continued or started over) must give the
+        // map a single drawing at the end gives.
+        let mut config = Config::default();
+        config.filter.particles = 8;
+        config.grid.particle_free_m = 0.0;
+        let mut along = SingleRobotMapper::from_records(corridor_records(), config.clone());
+        while !along.done() {
+            along.step(3);
+            along.best_map();
+        }
+        let mut once = SingleRobotMapper::from_records(corridor_records(), config);
+        once.step(1000);
+        assert_eq!(along.best_map().to_dense(), once.best_map().to_dense());
     }
 
     #[test]

@@ -29,7 +29,7 @@ use crate::config::{Config, ConfigError, MotionSource, TeamConfig, TeamMode};
 use crate::filter::particles::{mask_near, Teammates};
 use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
-use crate::filter::{Motion, ParticleFilter, PathNode};
+use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
@@ -367,6 +367,8 @@ pub struct TeamMapper {
     timings: Vec<UpdateTiming>,
     /// Every filter update in order, to draw the best particle's map anew.
     update_log: Vec<LoggedUpdate>,
+    /// The best particle's map as drawn last.
+    drawn: std::sync::Mutex<Option<DrawnMap>>,
     /// Joins waiting for the observed robot's scans around their encounter.
     deferred: Vec<(usize, InstanceKind, usize)>,
     pub warnings: Vec<String>,
@@ -444,6 +446,7 @@ impl TeamMapper {
             map_from_world: None,
             timings: Vec::new(),
             update_log: Vec::new(),
+            drawn: std::sync::Mutex::new(None),
             deferred: Vec::new(),
             warnings: Vec::new(),
         })
@@ -1097,24 +1100,29 @@ impl TeamMapper {
 
     /// The best particle's map drawn anew with whole beams: the updates replayed in
     /// the order the filter made them, each instance at its pose on the particle's
-    /// path, the beams on teammates dropped as they were.
+    /// path, the beams on teammates dropped as they were. Kept between calls, so a
+    /// call costs the updates since the last one while the best particle descends
+    /// from the one drawn (`DrawnMap`).
     pub fn draw_best_map(&self) -> TiledGrid {
-        let best = self.filter.best();
-        let paths: Vec<Vec<(u32, Pose2)>> = best.instances.iter().map(|i| PathNode::path(&i.path)).collect();
-        let mut taken = vec![0; paths.len()];
-        let mut now: Vec<Option<Pose2>> = vec![None; paths.len()];
+        let grid = &self.config.grid;
+        let empty = || TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
         let radius = self.spec.robot_radius_m + self.config.team.teammate_margin_m;
-        let mut grid = TiledGrid::with_threshold(self.config.grid.resolution_m, self.config.grid.occupied_threshold_log_odds);
-        for u in &self.update_log {
-            let Some(&(_, pose)) = paths.get(u.instance).and_then(|path| path.get(taken[u.instance])) else { continue };
-            taken[u.instance] += 1;
-            now[u.instance] = Some(pose);
-            let scan = self.kept_scan(u.robot, u.kept);
-            let others = u.teammates.iter().filter_map(|&j| now.get(j).copied().flatten());
-            let masked = mask_near(others, radius, &pose, &scan);
-            integrate_scan(&mut grid, &self.config.grid, &pose, masked.as_ref().unwrap_or(&scan));
-        }
-        grid
+        let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
+        let log = &self.update_log;
+        let map = drawn.get_or_insert_with(|| DrawnMap::new(empty())).catch_up(
+            empty,
+            log.len(),
+            |u| log[u].instance,
+            self.filter.best(),
+            |map, u, _, pose, now| {
+                let u = &log[u];
+                let scan = self.kept_scan(u.robot, u.kept);
+                let others = u.teammates.iter().filter_map(|&j| now.get(j).copied().flatten());
+                let masked = mask_near(others, radius, pose, &scan);
+                integrate_scan(map, grid, pose, masked.as_ref().unwrap_or(&scan));
+            },
+        );
+        map.clone()
     }
 
     pub fn grid_memory(&self) -> GridMemory {

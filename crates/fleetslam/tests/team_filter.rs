@@ -447,3 +447,24 @@ fn parallel_and_serial_team_runs_are_identical() {
     assert_eq!(run_with(true, 50), serial);
     assert_eq!(run_with(true, 7), serial);
 }
+
+#[test]
+fn a_team_map_drawn_along_the_way_equals_one_drawn_at_the_end() {
+    // The drawing kept between calls (continued, or started over when the best
+    // particle changed lineage) must give what one drawing at the end gives.
+    let mut config = Config::default();
+    config.filter.particles = 20;
+    config.grid.particle_free_m = 0.0;
+    let mut along = TeamMapper::new(team(), spec(), config.clone()).unwrap();
+    while !along.done() {
+        along.step(40);
+        along.draw_best_map();
+    }
+    let mut once = TeamMapper::new(team(), spec(), config).unwrap();
+    while !once.done() {
+        once.step(1000);
+    }
+    assert_eq!(along.draw_best_map().to_dense(), once.draw_best_map().to_dense());
+    let (cells, ..) = once.draw_best_map().to_dense();
+    assert!(cells.iter().filter(|&&l| l < 0.0).count() > 1000, "the drawn map has free space");
+}
