@@ -76,19 +76,17 @@ impl Config {
         if !positive(self.grid.resolution_m) || self.grid.resolution_m > 10.0 {
             return bad("grid", "resolution_m", "must be in (0, 10] metres");
         }
-        // Cells hold log-odds in thousandths, up to MAX_LOG_ODDS.
-        let max = crate::grid::MAX_LOG_ODDS;
-        if !(self.grid.occupied_log_odds >= 0.001 && self.grid.occupied_log_odds <= max) {
-            return bad("grid", "occupied_log_odds", "must be in [0.001, 32.767]");
+        if !(self.grid.occupied_log_odds > 0.0) {
+            return bad("grid", "occupied_log_odds", "must be > 0");
         }
-        if !(self.grid.free_log_odds <= -0.001 && self.grid.free_log_odds >= -max) {
-            return bad("grid", "free_log_odds", "must be in [-32.767, -0.001]");
+        if !(self.grid.free_log_odds < 0.0) {
+            return bad("grid", "free_log_odds", "must be < 0");
         }
         if !(self.grid.particle_free_m >= 0.0) {
             return bad("grid", "particle_free_m", "must be >= 0 metres (inf for whole beams)");
         }
-        if !(self.grid.clamp_log_odds >= 0.001 && self.grid.clamp_log_odds <= max) {
-            return bad("grid", "clamp_log_odds", "must be in [0.001, 32.767]");
+        if !(self.grid.clamp_log_odds > 0.0) {
+            return bad("grid", "clamp_log_odds", "must be > 0");
         }
         if self.filter.particles == 0 || self.filter.particles > 1_000_000 {
             return bad("filter", "particles", "must be between 1 and 1000000");
@@ -257,7 +255,9 @@ pub struct SensorConfig {
     pub search_radius_m: f64,
     /// Likelihood floor of a beam that hits nothing known to be occupied.
     pub random_likelihood: f64,
-    /// Likelihood of a beam whose end point lies in unobserved space.
+    /// Likelihood of a beam whose end point lies in unobserved space. (With end
+    /// points only in the particles' maps, `configs/end-points.toml` sets it to
+    /// `random_likelihood`: most unobserved cells near the robot are free space.)
     pub unknown_likelihood: f64,
     /// Exponent on the scan likelihood: beams are not independent, so their product
     /// is far too peaked (a common tempering of the RBPF weights).
@@ -317,9 +317,10 @@ pub struct GridConfig {
     /// Cells above this log-odds count as occupied in S.
     pub occupied_threshold_log_odds: f32,
     /// In the particles' own maps, a beam marks free only the cells within this
-    /// distance before its end point (0: end points only, the paper's approximation;
-    /// `inf`: whole beams). The map written out is drawn with whole beams along the
-    /// best particle's path.
+    /// distance before its end point (0: end points only, the paper's
+    /// approximation, section IV-B, `configs/end-points.toml`; `inf`, the default:
+    /// whole beams). The map written out is drawn with whole beams along the best
+    /// particle's path.
     pub particle_free_m: f64,
 }
 

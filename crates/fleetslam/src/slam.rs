@@ -404,6 +404,7 @@ mod tests {
         let records = corridor_records();
         let mut config = Config::default();
         config.filter.particles = 8;
+        config.grid.particle_free_m = f64::INFINITY;
         let mut mapper = SingleRobotMapper::from_records(records.clone(), config.clone());
         mapper.step(1000);
         let own = mapper.filter().best().map.clone();

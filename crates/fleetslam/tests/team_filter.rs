@@ -364,7 +364,13 @@ fn the_same_seed_gives_the_same_team_result() {
 fn the_map_drawn_anew_is_the_best_particles_own() {
     // With whole beams in the particles' maps, replaying the updates along the best
     // particle's paths must give that particle's very map.
-    let mapper = run(TeamMode::Virtual, team());
+    let mut config = Config::default();
+    config.filter.particles = 20;
+    config.grid.particle_free_m = f64::INFINITY;
+    let mut mapper = TeamMapper::new(team(), spec(), config).unwrap();
+    while !mapper.done() {
+        mapper.step(50);
+    }
     let own = mapper.filter().best().map.to_dense();
     let drawn = mapper.draw_best_map().to_dense();
     assert!(own.1 * own.2 > 1000);

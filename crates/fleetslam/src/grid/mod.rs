@@ -1,8 +1,9 @@
 //! Tiled log-odds occupancy grid, tiles shared copy-on-write between particles.
 //!
-//! Cells hold log-odds in fixed point (`i16`, thousandths), half the bytes of `f32`
-//! and exact for the usual increments (0.85, -0.4, a clamp of 6); the interface is in
-//! `f32` log-odds.
+//! Cells hold `f32` log-odds. (Fixed-point `i16` cells halve the bytes, but their
+//! exact sums break the ties that `f32` rounding breaks, e.g. 2 hits and 3 misses
+//! landing exactly on the 0.5 threshold, and that changed the raw-odometry results on
+//! ACES; kept as `f32`, the maps equal the earlier ones bit for bit.)
 //!
 //! The grid is a dense, growable rectangle of tile slots. Each slot holds an
 //! `Arc<Tile>` (or nothing, for never-touched space). Cloning a grid clones the slot
@@ -24,12 +25,8 @@ const TILE_MASK: i32 = (TILE_SIZE as i32) - 1;
 /// Slots added beyond the requested area when the grid grows, so growth is rare.
 const GROW_MARGIN_TILES: i32 = 4;
 
-/// Fixed-point steps per unit of log-odds.
-pub const CELL_SCALE: f32 = 1000.0;
-/// The largest log-odds magnitude a cell holds.
-pub const MAX_LOG_ODDS: f32 = i16::MAX as f32 / CELL_SCALE;
 
-/// A square of log-odds cells (thousandths); 0 means never observed. Two bit masks,
+/// A square of log-odds cells; 0.0 means never observed. Two bit masks,
 /// one row a `u16`, say which cells are observed and which are occupied (above the
 /// grid's threshold), so that the sensor model reads one cache line per tile.
 #[derive(Clone, Debug)]
@@ -37,23 +34,23 @@ pub const MAX_LOG_ODDS: f32 = i16::MAX as f32 / CELL_SCALE;
 pub struct Tile {
     known: [u16; TILE_SIZE],
     occupied: [u16; TILE_SIZE],
-    pub cells: [i16; TILE_SIZE * TILE_SIZE],
+    pub cells: [f32; TILE_SIZE * TILE_SIZE],
 }
 
 const _: () = assert!(TILE_SIZE <= 16, "a tile row's bit mask is a u16");
 
 impl Tile {
     fn empty() -> Self {
-        Tile { known: [0; TILE_SIZE], occupied: [0; TILE_SIZE], cells: [0; TILE_SIZE * TILE_SIZE] }
+        Tile { known: [0; TILE_SIZE], occupied: [0; TILE_SIZE], cells: [0.0; TILE_SIZE * TILE_SIZE] }
     }
 
     /// Sets cell (col, row) to `v` and its bits.
     #[inline]
-    fn set(&mut self, col: usize, row: usize, v: i16, occupied_above: f32) {
+    fn set(&mut self, col: usize, row: usize, v: f32, occupied_above: f32) {
         self.cells[(row << TILE_BITS) + col] = v;
         let bit = 1u16 << col;
         self.known[row] |= bit;
-        if v as f32 / CELL_SCALE > occupied_above {
+        if v > occupied_above {
             self.occupied[row] |= bit;
         } else {
             self.occupied[row] &= !bit;
@@ -69,19 +66,16 @@ pub enum CellState {
     Occupied,
 }
 
-/// Log-odds in the cells' fixed point, saturated to what a cell holds.
+/// A cell's value plus `delta`, clamped to [-clamp, clamp]. An observed cell that
+/// sums back to zero is nudged off it, so that 0.0 keeps meaning "never observed".
 #[inline]
-fn fixed(log_odds: f32) -> i32 {
-    (log_odds * CELL_SCALE).round().clamp(-(i16::MAX as f32), i16::MAX as f32) as i32
-}
-
-/// A cell's value plus `delta`, clamped to [-clamp, clamp] (fixed point). An
-/// observed cell that sums back to zero is nudged off it, so that 0 keeps meaning
-/// "never observed".
-#[inline]
-fn added(cell: i16, delta: i32, clamp: i32) -> i16 {
-    let v = (cell as i32 + delta).clamp(-clamp, clamp);
-    (if v == 0 { delta.signum() } else { v }) as i16
+fn added(cell: f32, delta: f32, clamp: f32) -> f32 {
+    let v = (cell + delta).clamp(-clamp, clamp);
+    if v == 0.0 {
+        f32::EPSILON.copysign(delta)
+    } else {
+        v
+    }
 }
 
 /// An integer cell coordinate: `floor(world / resolution)`.
@@ -181,7 +175,7 @@ impl TiledGrid {
     pub fn get(&self, cell: Cell) -> f32 {
         let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
         match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
-            Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize] as f32 / CELL_SCALE,
+            Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize],
             None => 0.0,
         }
     }
@@ -244,7 +238,7 @@ impl TiledGrid {
         };
         let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
         let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
-        let v = added(tile.cells[(row << TILE_BITS) + col], fixed(delta), fixed(clamp));
+        let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
         tile.set(col, row, v, self.occupied_above);
     }
 
@@ -254,7 +248,6 @@ impl TiledGrid {
     /// un-shares) a tile once per run of cells inside it. The cells must already be
     /// covered (`ensure_covers`); cells outside are skipped.
     pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
-        let (free, end, clamp) = (fixed(free), fixed(end), fixed(clamp));
         let occupied_above = self.occupied_above;
         let (mut x, mut y) = from;
         let dx = (to.0 - x).abs();
