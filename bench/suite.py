@@ -253,7 +253,7 @@ def tail(path: Path, lines: int = 8) -> str:
 
 
 def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs: float,
-             particles: Optional[int], seed: Optional[int]) -> Dict[str, Any]:
+             particles: Optional[int], seed: Optional[int], config: Optional[Path] = None) -> Dict[str, Any]:
     n = particles if particles is not None else case.particles
     result: Dict[str, Any] = {"name": case.name, "what": case.what, "command": case.command, "quick": quick,
                               "particles": n if case.command != "lodo" else 1, "status": "ok", "reason": None,
@@ -270,6 +270,8 @@ def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs
         cmd += ["--particles", str(n)]
         if seed is not None:
             cmd += ["--seed", str(seed)]
+        if config is not None:
+            cmd += ["--config", os.fspath(config)]
     result.update(input=os.fspath(data), outdir=os.fspath(run_dir), argv=cmd[1:])
     m = run_measured(cmd, run_dir / "console.txt", timeout_secs)
     run_json = run_dir / "run.json"
@@ -407,6 +409,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help=f"shrink every case: the first {QUICK_LOG_SECS:g} s of Intel, a {QUICK_TEAM_SECS:g} s team")
     p.add_argument("--particles", type=int, metavar="N", help="override every case's particle count (smoke tests)")
     p.add_argument("--seed", type=int, help="the filter's seed (default: the config's)")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="a config file for every map and team case (as fleetslam's --config), e.g. configs/end-points.toml")
     p.add_argument("--timeout", type=float, default=7200.0, metavar="SECS", help="per case (default 7200)")
     p.add_argument("-o", "--output", type=Path, default=Path("bench-out"), metavar="OUTDIR",
                    help="run outputs go to OUTDIR/<case>/, the simulated team to OUTDIR/data/ (default bench-out)")
@@ -424,7 +428,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     results = []
     for case in cases:
         print(f"{case.name}: {case.what}{' (quick)' if args.quick else ''} ...", file=sys.stderr, flush=True)
-        r = run_case(case, outdir, outdir / "data", args.quick, args.timeout, args.particles, args.seed)
+        r = run_case(case, outdir, outdir / "data", args.quick, args.timeout, args.particles, args.seed,
+                     args.config.resolve() if args.config else None)
         print(f"{case.name}: {r['status']}" + (f", {r['metrics']['wall_secs']:.1f} s" if r["metrics"]["wall_secs"] else "")
               + (f" ({r['reason']})" if r["reason"] and r["status"] == "skipped" else ""), file=sys.stderr, flush=True)
         results.append(r)
@@ -437,6 +442,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "quick": args.quick,
         "particles_override": args.particles,
         "seed": args.seed,
+        "config": os.fspath(args.config) if args.config else None,
         "timeout_secs": args.timeout,
         "git": git,
         "fleetslam": installed_fleetslam(),
