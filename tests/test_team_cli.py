@@ -74,6 +74,9 @@ def test_virtual_mode_maps_all_of_b_and_writes_every_output(team_dir: Path, tmp_
     b = run["robots"]["b"]
     assert b["joined"] and b["via"] == "causal" and b["joined_by"] == "a"
     assert b["scans_in_map"] == b["scans"] == SCANS
+    # The robots' front ends together: every scan of both robots went through one.
+    front = run["lodometry"]
+    assert front["scans"] == sum(r["scans"] for r in run["robots"].values()) and front["ms_per_scan_mean"] > 0
     stamps, _ = read_tum(out / "trajectories" / "b.tum")
     assert len(stamps) == SCANS and stamps[0] == pytest.approx(1000.0 + LAG_S)
     rows = list(csv.DictReader(open(out / "encounters.csv")))

@@ -343,6 +343,7 @@ def run_team(
         },
         "filter": {k: stats[k] for k in ("updates", "resamples", "effective_sample_size", "particles")},
         "grid": stats["grid"],
+        "lodometry": stats.get("lodometry"),
         "peak_rss_bytes": peak_rss_bytes(),
         "outputs": outputs + ["run.json"],
     }

@@ -276,23 +276,7 @@ impl PyMapper {
         d.set_item("update_secs", PyArray1::from_vec_bound(py, s.update_secs))?;
         d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;
         if let Some(l) = self.inner.lodometry_stats() {
-            let f = PyDict::new_bound(py);
-            f.set_item("scans", l.scans)?;
-            f.set_item("matched", l.matched)?;
-            f.set_item("fallback_gap", l.fallback_gap)?;
-            f.set_item("fallback_few_points", l.fallback_few_points)?;
-            f.set_item("fallback_poor_match", l.fallback_poor_match)?;
-            f.set_item("no_odometry_predictions", l.no_odometry_predictions)?;
-            f.set_item("retried_matches", l.retried_matches)?;
-            f.set_item("map_resets", l.map_resets)?;
-            f.set_item("keyscans_added", l.keyscans_added)?;
-            f.set_item("map_rebuilds", l.map_rebuilds)?;
-            f.set_item("match_secs", l.match_secs)?;
-            f.set_item("map_secs", l.map_secs)?;
-            f.set_item("total_secs", l.total_secs)?;
-            f.set_item("ms_per_scan_mean", l.mean_push_secs() * 1e3)?;
-            f.set_item("ms_per_scan_max", l.max_push_secs * 1e3)?;
-            d.set_item("lodometry", f)?;
+            d.set_item("lodometry", lodometry_dict(py, &l)?)?;
         }
         Ok(d)
     }
@@ -312,4 +296,25 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     team::register(m)?;
     sim::register(m)?;
     Ok(())
+}
+
+/// A front end's counts and times as a dict (run.json's `lodometry` block).
+pub(crate) fn lodometry_dict<'py>(py: Python<'py>, l: &fleetslam::frontend::LodometryStats) -> PyResult<Bound<'py, PyDict>> {
+    let f = PyDict::new_bound(py);
+    f.set_item("scans", l.scans)?;
+    f.set_item("matched", l.matched)?;
+    f.set_item("fallback_gap", l.fallback_gap)?;
+    f.set_item("fallback_few_points", l.fallback_few_points)?;
+    f.set_item("fallback_poor_match", l.fallback_poor_match)?;
+    f.set_item("no_odometry_predictions", l.no_odometry_predictions)?;
+    f.set_item("retried_matches", l.retried_matches)?;
+    f.set_item("map_resets", l.map_resets)?;
+    f.set_item("keyscans_added", l.keyscans_added)?;
+    f.set_item("map_rebuilds", l.map_rebuilds)?;
+    f.set_item("match_secs", l.match_secs)?;
+    f.set_item("map_secs", l.map_secs)?;
+    f.set_item("total_secs", l.total_secs)?;
+    f.set_item("ms_per_scan_mean", l.mean_push_secs() * 1e3)?;
+    f.set_item("ms_per_scan_max", l.max_push_secs * 1e3)?;
+    Ok(f)
 }

@@ -244,6 +244,9 @@ impl PyTeamMapper {
         d.set_item("effective_sample_size", f.last_effective_sample_size)?;
         d.set_item("particles", self.inner.filter().particles.len())?;
         d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;
+        if let Some(l) = self.inner.lodometry_stats() {
+            d.set_item("lodometry", crate::lodometry_dict(py, &l)?)?;
+        }
         Ok(d)
     }
 }

@@ -34,7 +34,7 @@ use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::slam::{chain_by_motion, odometry_moves, scan_records, ScanRecord, SlamError};
-use crate::frontend::Lodometry;
+use crate::frontend::{Lodometry, LodometryStats};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
@@ -1127,6 +1127,16 @@ impl TeamMapper {
 
     pub fn grid_memory(&self) -> GridMemory {
         self.filter.grid_memory()
+    }
+
+    /// The robots' front ends' counts and times together, when they run.
+    pub fn lodometry_stats(&self) -> Option<LodometryStats> {
+        let mut front_ends = self.robots.iter().filter_map(|r| r.front_end.as_ref().map(|f| f.stats()));
+        let mut total = front_ends.next()?;
+        for s in front_ends {
+            total.add(&s);
+        }
+        Some(total)
     }
 
     /// Every particle's current pose of robot r's causal and acausal instances (empty

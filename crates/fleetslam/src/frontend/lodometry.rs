@@ -102,6 +102,24 @@ impl LodometryStats {
         self.fallback_gap + self.fallback_few_points + self.fallback_poor_match
     }
 
+    /// The counts and times of two front ends together (a team's robots).
+    pub fn add(&mut self, o: &LodometryStats) {
+        self.scans += o.scans;
+        self.matched += o.matched;
+        self.fallback_gap += o.fallback_gap;
+        self.fallback_few_points += o.fallback_few_points;
+        self.fallback_poor_match += o.fallback_poor_match;
+        self.no_odometry_predictions += o.no_odometry_predictions;
+        self.retried_matches += o.retried_matches;
+        self.map_resets += o.map_resets;
+        self.keyscans_added += o.keyscans_added;
+        self.map_rebuilds += o.map_rebuilds;
+        self.match_secs += o.match_secs;
+        self.map_secs += o.map_secs;
+        self.total_secs += o.total_secs;
+        self.max_push_secs = self.max_push_secs.max(o.max_push_secs);
+    }
+
     pub fn mean_push_secs(&self) -> f64 {
         if self.scans == 0 {
             0.0
