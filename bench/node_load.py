@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,15 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def free_ports(n):
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from fleetslam.net import free_loopback_ports
 
 
 def main() -> int:
@@ -52,7 +43,7 @@ def main() -> int:
     subprocess.run([sys.executable, "-m", "fleetslam", "simulate", "-o", str(team), "--config", str(root / "sim.toml"), "-q"],
                    check=True)
     names = sorted(p.name[:-4] for p in team.glob("*.clf"))
-    ports = free_ports(len(names))
+    ports = free_loopback_ports(len(names))
     procs = []
     t0 = time.monotonic()
     for i, name in enumerate(names):

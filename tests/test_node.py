@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh", reason="fleetslam node needs eclipse-zenoh (pip install eclipse-zenoh)")
 
-from fleetslam.net import wire  # noqa: E402
+from fleetslam.net import free_loopback_ports, wire  # noqa: E402
 from fleetslam.net.store import RobotLog  # noqa: E402
 
 ROBOTS = ["robot0", "robot1", "robot2"]
@@ -44,16 +43,6 @@ group = 0
 
 def fleetslam(*args, **kw):
     return subprocess.run([sys.executable, "-m", "fleetslam", *map(str, args)], capture_output=True, text=True, **kw)
-
-
-def free_ports(n):
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def source_lines(path: Path):
@@ -117,7 +106,7 @@ def inject_bad_payloads(port):
 
 
 def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
-    ports = free_ports(4)
+    ports = free_loopback_ports(4)
     data = [tmp_path / f"node{i}" for i in range(4)]
     t0 = time.monotonic()
     procs = {}
