@@ -133,3 +133,25 @@ def test_simulated_team_round_trips_through_a_ros2_bag(tmp_path):
         gap = gaps_m(tmp_path / "bag", tmp_path / "folder", name)
         print(f"{name}: bag vs folder {gap.mean():.4f} m mean, {gap.max():.4f} m max")
         assert gap.mean() < 0.05, (name, gap.mean(), gap.max())
+
+
+def test_team_bag_topic_names_can_be_given(tmp_path):
+    # A bag whose robots publish under other names maps with --scan-topic,
+    # --odom-topic and --detections-topic patterns.
+    from fleetslam.io.bags import TeamTopics, read_team_bag, write_team_bag
+
+    team = write_team(tmp_path / "room")
+    names = TeamTopics(scan="/fleet/{robot}/front_scan", odom="/fleet/{robot}/wheel_odom", detections="/seen/{robot}")
+    bag = write_team_bag(team, tmp_path / "renamed.mcap", topics=names)
+    logs = read_team_bag(bag, names)
+    assert [(n, logs[n].scan_count, logs[n].detection_count) for n in sorted(logs)] == [("a", SCANS, 1), ("b", SCANS, 0)]
+    args = ["--particles", "8", "--seed", "3", "-q"]
+    flags = ["--scan-topic", names.scan, "--odom-topic", names.odom, "--detections-topic", names.detections]
+    assert main(["team", str(bag), "-o", str(tmp_path / "out"), *flags, *args]) == 0
+    assert joined(tmp_path / "out") == {"a": True, "b": True}
+    # Without the detections' name, b is never seen and never joins.
+    assert main(["team", str(bag), "-o", str(tmp_path / "no-seen"), *flags[:4], *args]) == 0
+    assert joined(tmp_path / "no-seen") == {"a": True, "b": False}
+    # A pattern without {robot}, or patterns for a folder, are usage errors.
+    assert main(["team", str(bag), "-o", str(tmp_path / "x"), "--scan-topic", "/scan", "-q"]) == 2
+    assert main(["team", str(team), "-o", str(tmp_path / "x"), "--scan-topic", "/{robot}/scan", "-q"]) == 2

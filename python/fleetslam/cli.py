@@ -135,8 +135,21 @@ def _cmd_team(args: argparse.Namespace) -> int:
     bad = _bad_filter_options(args)
     if bad:
         return _error(bad)
+    patterns = {"scan": args.scan_topic, "odom": args.odom_topic, "detections": args.detections_topic}
+    topics = None
+    if any(v is not None for v in patterns.values()):
+        from fleetslam.io.bags import TeamTopics
+
+        topics = TeamTopics(**{k: v for k, v in patterns.items() if v is not None})
+        if topics.problem():
+            return _error(topics.problem())
+        if not is_bag(args.dir):
+            return _error(f"{args.dir}: --scan-topic, --odom-topic and --detections-topic are for a team bag, not a folder")
     try:
-        team = (load_team_bag if is_bag(args.dir) else load_team)(args.dir, origin=args.origin)
+        if is_bag(args.dir):
+            team = load_team_bag(args.dir, origin=args.origin, topics=topics)
+        else:
+            team = load_team(args.dir, origin=args.origin)
         overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
         config = load_config(args.config, overrides)
         if not args.quiet and len(team.logs) == 1:
@@ -345,6 +358,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "
                    "or joins plus acausal virtual robots (default: [team] mode, virtual)")
     p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
+    p.add_argument("--scan-topic", metavar="PATTERN", help="a team bag's LaserScan topics, {robot} for each robot's name "
+                   "(default: each namespace's one LaserScan topic, /{robot}/scan)")
+    p.add_argument("--odom-topic", metavar="PATTERN", help="a team bag's Odometry topics (default /{robot}/odom)")
+    p.add_argument("--detections-topic", metavar="PATTERN", help="a team bag's PoseStamped detections (default /{robot}/detections)")
     p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="also write the combined map (/map), each joined robot's "
                    "path (/<robot>/path) and the map -> <robot>/odom transforms (/tf_static) to a ROS 2 MCAP file")
     _add_live_options(p)

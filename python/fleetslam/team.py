@@ -102,12 +102,13 @@ def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
     return team
 
 
-def load_team_bag(bag: Path, origin: Optional[str] = None) -> TeamDataset:
-    """A team bag (see fleetslam.io.bags.read_team_bag) as a TeamDataset with its logs
-    read; no team.toml: the defaults, and the first robot name as origin."""
+def load_team_bag(bag: Path, origin: Optional[str] = None, topics=None) -> TeamDataset:
+    """A team bag (see fleetslam.io.bags.read_team_bag; `topics`: its TeamTopics, if
+    not the usual names) as a TeamDataset with its logs read; no team.toml: the
+    defaults, and the first robot name as origin."""
     from fleetslam.io.bags import read_team_bag
 
-    logs = read_team_bag(bag)
+    logs = read_team_bag(bag, topics)
     names = sorted(logs)
     team = TeamDataset(folder=Path(bag), logs=[(n, Path(bag)) for n in names], origin=origin or names[0], preloaded=logs)
     if team.origin not in names:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -241,33 +242,73 @@ def _namespace(topic: str) -> Optional[str]:
     return parts[0] if len(parts) >= 2 and parts[0] else None
 
 
-def read_team_bag(path: PathLike) -> Dict[str, object]:
-    """A team bag as one ``CarmenLog`` per robot (name -> log). The robots are the
-    namespaces with a LaserScan topic: ``/<robot>/scan`` (the namespace's only
-    LaserScan topic), ``/<robot>/odom`` (``nav_msgs/msg/Odometry``; else the
-    namespace's only Odometry topic) and, optionally, ``/<robot>/detections``:
+@dataclass(frozen=True)
+class TeamTopics:
+    """A team bag's topic names, `{robot}` standing for each robot's name (`fleetslam
+    team BAG --scan-topic /{robot}/front/scan ...`)."""
+
+    scan: str = "/{robot}/scan"
+    odom: str = "/{robot}/odom"
+    detections: str = "/{robot}/detections"
+
+    def problem(self) -> Optional[str]:
+        """What is wrong with the patterns, or None."""
+        for flag, pattern in (("--scan-topic", self.scan), ("--odom-topic", self.odom), ("--detections-topic", self.detections)):
+            if pattern.count("{robot}") != 1 or not pattern.startswith("/"):
+                return f"{flag} {pattern!r}: a topic pattern starts with / and holds {{robot}} once, e.g. /{{robot}}/scan"
+        return None
+
+    def robot_of(self, scan_topic: str) -> Optional[str]:
+        """The robot whose scan topic this is, if it matches the scan pattern."""
+        head, tail = self.scan.split("{robot}")
+        if scan_topic.startswith(head) and scan_topic.endswith(tail) and len(scan_topic) > len(head) + len(tail):
+            name = scan_topic[len(head):len(scan_topic) - len(tail)]
+            return name if "/" not in name else None
+        return None
+
+
+def read_team_bag(path: PathLike, topics: Optional[TeamTopics] = None) -> Dict[str, object]:
+    """A team bag as one ``CarmenLog`` per robot (name -> log). Without `topics`, the
+    robots are the namespaces with a LaserScan topic: ``/<robot>/scan`` (the
+    namespace's only LaserScan topic), ``/<robot>/odom`` (``nav_msgs/msg/Odometry``;
+    else the namespace's only Odometry topic) and, optionally, ``/<robot>/detections``:
     ``geometry_msgs/msg/PoseStamped``, the observed robot's pose in the observer's
-    base frame, with the observed robot's name in ``header.frame_id``."""
+    base frame, with the observed robot's name in ``header.frame_id``. With `topics`,
+    the robots are the names that fill its scan pattern, and each robot's topics are
+    exactly its patterns'."""
     from fleetslam import _native
 
     bag = Path(path)
     reader = _open_checked(bag)
     try:
         conns = reader.connections
-        robots = sorted({ns for c in conns if c.msgtype == SCAN_TYPE and (ns := _namespace(c.topic))})
+        if topics is None:
+            robots = sorted({ns for c in conns if c.msgtype == SCAN_TYPE and (ns := _namespace(c.topic))})
+            where = f"/<robot>/... {SCAN_TYPE} topic"
+        else:
+            robots = sorted({r for c in conns if c.msgtype == SCAN_TYPE and (r := topics.robot_of(c.topic))})
+            where = f"{SCAN_TYPE} topic named {topics.scan}"
         if not robots:
-            raise FormatError(bag, f"not a team bag: no /<robot>/... {SCAN_TYPE} topic (topics: {_topics_line(conns)})")
+            raise FormatError(bag, f"not a team bag: no {where} (topics: {_topics_line(conns)})")
         logs = {}
         for robot in robots:
             mine = [c for c in conns if _namespace(c.topic) == robot]
-            scans = sorted({c.topic for c in mine if c.msgtype == SCAN_TYPE})
-            if len(scans) > 1:
-                raise FormatError(bag, f"robot {robot}: {len(scans)} LaserScan topics ({', '.join(scans)}); a team bag has one per robot")
-            odoms = sorted({c.topic for c in mine if c.msgtype == ODOM_TYPE})
-            odom = f"/{robot}/odom" if f"/{robot}/odom" in odoms else (odoms[0] if len(odoms) == 1 else None)
-            if odom is None:
-                raise FormatError(bag, f"robot {robot}: {'no' if not odoms else len(odoms)} {ODOM_TYPE} topics under /{robot}/ "
-                                       f"(expected /{robot}/odom)")
+            if topics is None:
+                scans = sorted({c.topic for c in mine if c.msgtype == SCAN_TYPE})
+                if len(scans) > 1:
+                    raise FormatError(bag, f"robot {robot}: {len(scans)} LaserScan topics ({', '.join(scans)}); a team bag has one per robot")
+                odoms = sorted({c.topic for c in mine if c.msgtype == ODOM_TYPE})
+                odom = f"/{robot}/odom" if f"/{robot}/odom" in odoms else (odoms[0] if len(odoms) == 1 else None)
+                if odom is None:
+                    raise FormatError(bag, f"robot {robot}: {'no' if not odoms else len(odoms)} {ODOM_TYPE} topics under /{robot}/ "
+                                           f"(expected /{robot}/odom)")
+                detections = f"/{robot}/detections"
+            else:
+                scans = [topics.scan.format(robot=robot)]
+                odom = topics.odom.format(robot=robot)
+                if not any(c.topic == odom and c.msgtype == ODOM_TYPE for c in conns):
+                    raise FormatError(bag, f"robot {robot}: no {ODOM_TYPE} topic {odom} (--odom-topic {topics.odom}; topics: {_topics_line(conns)})")
+                detections = topics.detections.format(robot=robot)
             try:
                 arrays = _read(bag, reader, scans[0], odom)
             except FormatError:
@@ -275,7 +316,7 @@ def read_team_bag(path: PathLike) -> Dict[str, object]:
             except Exception as e:
                 raise FormatError(bag, f"robot {robot}: cannot read the bag: {type(e).__name__}: {e}") from None
             det_stamps, det_names, det_poses = [], [], []
-            det_conns = [c for c in mine if c.topic == f"/{robot}/detections" and c.msgtype == DETECTION_TYPE]
+            det_conns = [c for c in conns if c.topic == detections and c.msgtype == DETECTION_TYPE]
             for conn, _, raw in reader.messages(connections=det_conns) if det_conns else ():
                 msg = reader.deserialize(raw, conn.msgtype)
                 p = msg.pose
@@ -340,7 +381,7 @@ def _between(a, b) -> Tuple[float, float, float]:
     return (c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])))
 
 
-def write_team_bag(team_dir: PathLike, out_path: PathLike) -> Path:
+def write_team_bag(team_dir: PathLike, out_path: PathLike, topics: Optional[TeamTopics] = None) -> Path:
     """Writes a team dataset folder (``<robot>.clf[.gz]`` logs with FLASER or
     ROBOTLASER1 scans and ROBOTSEEN lines) as a ROS 2 team bag in the convention
     :func:`read_team_bag` reads: per robot ``/<robot>/scan`` (LaserScan, frame
@@ -348,7 +389,8 @@ def write_team_bag(team_dir: PathLike, out_path: PathLike) -> Path:
     ``<robot>/base_link``, one message per scan: the odometry pose the scan carries),
     ``/<robot>/detections`` (PoseStamped, frame_id = the observed robot), and the laser
     mounts (the first scan's) on ``/tf_static``. `out_path` ending in ``.mcap`` is one
-    MCAP file; anything else a ROS 2 bag folder (MCAP storage)."""
+    MCAP file; anything else a ROS 2 bag folder (MCAP storage). `topics` renames the
+    scan, odometry and detection topics."""
     import shutil
     import tempfile
 
@@ -358,6 +400,7 @@ def write_team_bag(team_dir: PathLike, out_path: PathLike) -> Path:
     from fleetslam.team import load_team
 
     team = load_team(Path(team_dir))
+    names = topics or TeamTopics()
     out = Path(out_path)
     ts = get_typestore(Stores.ROS2_HUMBLE)
     T = ts.types
@@ -403,10 +446,10 @@ def write_team_bag(team_dir: PathLike, out_path: PathLike) -> Path:
                                 angle_max=float(sc["angle_min"] + sc["inc"] * max(n - 1, 0)), angle_increment=float(sc["inc"]),
                                 time_increment=0.0, scan_time=0.0, range_min=0.0, range_max=float(sc["max_range"]),
                                 ranges=sc["ranges"], intensities=np.zeros(0, dtype=np.float32))
-            messages.append((sc["stamp"], 0, f"/{name}/odom", ODOM_TYPE, odom))
-            messages.append((sc["stamp"], 1, f"/{name}/scan", SCAN_TYPE, scan))
+            messages.append((sc["stamp"], 0, names.odom.format(robot=name), ODOM_TYPE, odom))
+            messages.append((sc["stamp"], 1, names.scan.format(robot=name), SCAN_TYPE, scan))
         for stamp, observed, p in data["seen"]:
-            messages.append((stamp, 2, f"/{name}/detections", DETECTION_TYPE,
+            messages.append((stamp, 2, names.detections.format(robot=name), DETECTION_TYPE,
                              T[DETECTION_TYPE](header=header(stamp, observed), pose=pose(p))))
     messages.sort(key=lambda m: (m[0], m[1]))
 
