@@ -187,8 +187,8 @@ impl SingleRobotMapper {
                 *lodometry = Some(front_end);
             }
             None => {
-                for i in start..end {
-                    taker.take(i, records[i].odom, None);
+                for (i, r) in records.iter().enumerate().take(end).skip(start) {
+                    taker.take(i, r.odom, None);
                 }
             }
         }

@@ -211,6 +211,10 @@ struct Cursor {
     at: Option<usize>,
 }
 
+/// A front end's result computed ahead: (scan index, motion-source pose, the
+/// detection discs masked out of the scan).
+type FrontEndAhead = (usize, Pose2, Vec<(f64, f64, f64)>);
+
 /// One filter update: robot r's instance took its kept scan, with the beams on
 /// these other instances dropped.
 #[derive(Debug)]
@@ -248,7 +252,7 @@ struct Robot {
     recent_seen: VecDeque<(f64, Pose2)>,
     /// Front-end results computed ahead of the filter (scan index, motion-source
     /// pose, the detection discs masked out of the scan), oldest first.
-    ahead: VecDeque<(usize, Pose2, Vec<(f64, f64, f64)>)>,
+    ahead: VecDeque<FrontEndAhead>,
     /// Per kept position, the discs (robot frame) its scan is masked with.
     kept_masks: Vec<Vec<(f64, f64, f64)>>,
 }

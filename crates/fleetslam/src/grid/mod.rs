@@ -25,7 +25,6 @@ const TILE_MASK: i32 = (TILE_SIZE as i32) - 1;
 /// Slots added beyond the requested area when the grid grows, so growth is rare.
 const GROW_MARGIN_TILES: i32 = 4;
 
-
 /// A square of log-odds cells; 0.0 means never observed. Two bit masks,
 /// one row a `u16`, say which cells are observed and which are occupied (above the
 /// grid's threshold), so that the sensor model reads one cache line per tile.

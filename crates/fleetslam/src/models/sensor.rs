@@ -54,10 +54,13 @@ impl SensorModel {
             let state = if same_threshold {
                 grid.state((cx + dx, cy + dy))
             } else {
-                match grid.get((cx + dx, cy + dy)) {
-                    l if l == 0.0 => CellState::Unknown,
-                    l if l > self.occupied_threshold => CellState::Occupied,
-                    _ => CellState::Free,
+                let l = grid.get((cx + dx, cy + dy));
+                if l == 0.0 {
+                    CellState::Unknown
+                } else if l > self.occupied_threshold {
+                    CellState::Occupied
+                } else {
+                    CellState::Free
                 }
             };
             if state == CellState::Unknown {
