@@ -7,7 +7,7 @@
 
 use crate::config::GridConfig;
 use crate::geometry::{floor_i32, Pose2};
-use crate::grid::{Cell, TiledGrid};
+use crate::grid::TiledGrid;
 use crate::models::scan::PreparedScan;
 
 /// Adds one scan, taken at `world_from_robot`, to the grid, tracing every beam back
@@ -62,9 +62,11 @@ pub fn integrate_scan_within(grid: &mut TiledGrid, config: &GridConfig, world_fr
     }
 }
 
-/// Calls `visit` on every cell from `from` (included) to `to` (excluded), Bresenham.
-#[inline]
-pub fn trace(from: Cell, to: Cell, mut visit: impl FnMut(Cell)) {
+/// Calls `visit` on every cell from `from` (included) to `to` (excluded), Bresenham:
+/// the plain walk that `TiledGrid::add_beam` does a tile at a time, kept as the
+/// tests' reference for it.
+#[cfg(test)]
+pub fn trace(from: crate::grid::Cell, to: crate::grid::Cell, mut visit: impl FnMut(crate::grid::Cell)) {
     let (mut x, mut y) = from;
     let dx = (to.0 - x).abs();
     let dy = -(to.1 - y).abs();
