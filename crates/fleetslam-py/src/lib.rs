@@ -5,7 +5,7 @@
 //! Long work runs with the GIL released.
 
 use fleetslam::config::Config;
-use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog};
+use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog, ScanOdometry};
 use fleetslam::slam::{SingleRobotMapper, SlamError};
 use fleetslam::io::arrays::LogArrays;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
@@ -57,9 +57,12 @@ impl PyCarmenLog {
     }
     /// The log as CARMEN lines (ODOM, ROBOTLASER1 for laser `laser_id`, ROBOTSEEN),
     /// in time order, without newlines.
-    #[pyo3(signature = (laser_id = 1, host = "fleetslam"))]
-    fn carmen_lines(&self, laser_id: u8, host: &str) -> PyResult<Vec<String>> {
-        fleetslam::io::lines::carmen_lines(&self.inner, laser_id, host).map_err(|e| LogFormatError::new_err(e.to_string()))
+    /// Scans without odometry of their own get it as `scan_odometry` says
+    /// ("interpolate" or "latest", as `[input] scan_odometry`).
+    #[pyo3(signature = (laser_id = 1, host = "fleetslam", scan_odometry = "interpolate"))]
+    fn carmen_lines(&self, laser_id: u8, host: &str, scan_odometry: &str) -> PyResult<Vec<String>> {
+        let how = scan_odometry_from(scan_odometry)?;
+        fleetslam::io::lines::carmen_lines(&self.inner, laser_id, how, host).map_err(|e| LogFormatError::new_err(e.to_string()))
     }
     #[getter]
     fn scan_count(&self) -> usize {
@@ -91,11 +94,22 @@ impl PyCarmenLog {
         let v: Vec<f64> = self.inner.scans_of(laser_id).iter().map(|s| s.stamp_secs).collect();
         PyArray1::from_vec_bound(py, v)
     }
-    /// The odometry pose (x, y, theta) at each of one laser's scans.
-    fn scan_odometry<'py>(&self, py: Python<'py>, laser_id: u8) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    /// The odometry pose (x, y, theta) at each of one laser's scans; scans without
+    /// their own get it as `scan_odometry` says ("interpolate" or "latest").
+    #[pyo3(signature = (laser_id, scan_odometry = "interpolate"))]
+    fn scan_odometry<'py>(&self, py: Python<'py>, laser_id: u8, scan_odometry: &str) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let how = scan_odometry_from(scan_odometry)?;
         let scans = self.inner.scans_of(laser_id);
-        let poses = self.inner.scan_odometry(&scans).map_err(|e| LogFormatError::new_err(e.to_string()))?;
+        let poses = self.inner.scan_odometry_by(&scans, how).map_err(|e| LogFormatError::new_err(e.to_string()))?;
         Ok(poses_array(py, &poses))
+    }
+}
+
+fn scan_odometry_from(name: &str) -> PyResult<ScanOdometry> {
+    match name {
+        "interpolate" => Ok(ScanOdometry::Interpolate),
+        "latest" => Ok(ScanOdometry::Latest),
+        _ => Err(PyValueError::new_err(format!("scan_odometry must be \"interpolate\" or \"latest\", not {name:?}"))),
     }
 }
 
@@ -157,10 +171,14 @@ fn poses_from_array(poses: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<V
 }
 
 /// A CarmenLog from arrays (a ROS bag's scans and odometry, say): scans get no
-/// odometry of their own, so the ODOM records are interpolated at their stamps.
+/// odometry of their own, so the ODOM records are interpolated at their stamps (or,
+/// with `[input] scan_odometry = "latest"`, the last one before each scan is held).
+/// `scan_lines` / `odom_lines`: each record's 1-based position in the source's record
+/// order (both, or neither: merged by stamp).
 #[pyfunction]
 #[pyo3(signature = (source, scan_stamps, ranges, angle_min, angle_increment, max_range, robot_from_laser,
-                    odom_stamps, odom_poses, detection_stamps = None, detection_names = None, detection_poses = None))]
+                    odom_stamps, odom_poses, detection_stamps = None, detection_names = None, detection_poses = None,
+                    scan_lines = None, odom_lines = None))]
 #[allow(clippy::too_many_arguments)]
 fn log_from_arrays(
     source: &str,
@@ -175,6 +193,8 @@ fn log_from_arrays(
     detection_stamps: Option<PyReadonlyArray1<'_, f64>>,
     detection_names: Option<Vec<String>>,
     detection_poses: Option<PyReadonlyArray2<'_, f64>>,
+    scan_lines: Option<Vec<usize>>,
+    odom_lines: Option<Vec<usize>>,
 ) -> PyResult<PyCarmenLog> {
     let (x, y, theta) = robot_from_laser;
     let arrays = LogArrays {
@@ -192,6 +212,8 @@ fn log_from_arrays(
             Some(p) => poses_from_array(&p, "detection_poses")?,
             None => Vec::new(),
         },
+        scan_lines: scan_lines.unwrap_or_default(),
+        odom_lines: odom_lines.unwrap_or_default(),
     };
     let log = CarmenLog::from_arrays(source, arrays).map_err(|e| LogFormatError::new_err(e.to_string()))?;
     Ok(PyCarmenLog { inner: Arc::new(log) })
@@ -245,6 +267,26 @@ impl PyMapper {
     /// far, (N, 3).
     fn motion_poses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         poses_array(py, self.inner.motion_poses())
+    }
+
+    /// What the filter and the front end get of each scan (the `[input]` overrides
+    /// and odometry choice applied): a dict of stamps (N,), odometry (N, 3),
+    /// angle_min (N,), angle_increment (N,), max_range (N,), robot_from_laser (N, 3)
+    /// and ranges (a list of N float32 arrays).
+    fn scan_records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let records = self.inner.records();
+        let d = PyDict::new_bound(py);
+        let column = |f: fn(&fleetslam::slam::ScanRecord) -> f64| records.iter().map(f).collect::<Vec<f64>>();
+        d.set_item("stamps", PyArray1::from_vec_bound(py, column(|r| r.stamp_secs)))?;
+        d.set_item("odometry", poses_array(py, &records.iter().map(|r| r.odom).collect::<Vec<_>>()))?;
+        d.set_item("angle_min", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_min_rad)))?;
+        d.set_item("angle_increment", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_increment_rad)))?;
+        d.set_item("max_range", PyArray1::from_vec_bound(py, column(|r| r.scan.max_range_m)))?;
+        d.set_item("robot_from_laser", poses_array(py, &records.iter().map(|r| r.scan.robot_from_laser).collect::<Vec<_>>()))?;
+        let ranges: Vec<Bound<'py, PyArray1<f32>>> =
+            records.iter().map(|r| PyArray1::from_slice_bound(py, &r.scan.ranges_m)).collect();
+        d.set_item("ranges", ranges)?;
+        Ok(d)
     }
 
     /// Indices of the scans on the best particle's path.

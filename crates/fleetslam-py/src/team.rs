@@ -48,9 +48,9 @@ impl PyTeamMapper {
         let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
         let logs: Vec<(String, std::sync::Arc<fleetslam::io::carmen::CarmenLog>)> =
             robots.iter().map(|(n, l)| (n.clone(), l.inner.clone())).collect();
-        let laser_id = config.input.laser_id;
+        let input = &config.input;
         let data = py
-            .allow_threads(|| logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, laser_id)).collect::<Result<Vec<_>, _>>())
+            .allow_threads(|| logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, input)).collect::<Result<Vec<_>, _>>())
             .map_err(to_py_err)?;
         let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
         let inner = TeamMapper::new(data, spec, config).map_err(team_err)?;

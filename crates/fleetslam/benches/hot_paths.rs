@@ -94,7 +94,7 @@ fn intel_records() -> Option<(String, Vec<ScanRecord>)> {
         return None;
     }
     let log = read_carmen(&path).unwrap();
-    let mut records = scan_records(&log, 1).unwrap();
+    let mut records = scan_records(&log, &fleetslam::config::InputConfig::default()).unwrap();
     records.truncate(SCANS_READ);
     Some(("Intel".to_string(), records))
 }

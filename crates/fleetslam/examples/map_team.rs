@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut data = Vec::new();
     for p in &paths {
         let name = p.file_stem().and_then(|s| s.to_str()).unwrap_or("robot").to_string();
-        data.push(TeamRobotData::from_log(&name, &read_carmen(p)?, config.input.laser_id)?);
+        data.push(TeamRobotData::from_log(&name, &read_carmen(p)?, &config.input)?);
     }
     let t_read = t0.elapsed().as_secs_f64();
     let mut mapper = TeamMapper::new(data, spec, config)?;

@@ -4,6 +4,8 @@
 //! subset of it, and every run writes the config it used beside its outputs.
 
 use crate::frontend::LodometryConfig;
+use crate::geometry::Pose2;
+use crate::io::carmen::{LaserScan, ScanOdometry};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -50,13 +52,12 @@ impl Config {
     /// Parses a TOML text (any subset of the sections) over the defaults and checks it.
     pub fn from_toml(text: &str, source_name: &str) -> Result<Config, ConfigError> {
         let config: Config = toml::from_str(text).map_err(|e| {
-            let (line, col) = e
-                .span()
-                .map(|s| line_col(text, s.start))
-                .unwrap_or((0, 0));
+            let start = e.span().map(|s| s.start);
+            let (line, col) = start.map(|s| line_col(text, s)).unwrap_or((0, 0));
+            let key = start.and_then(|s| key_at(text, s)).map(|k| format!("{k}: ")).unwrap_or_default();
             ConfigError::Parse {
                 source_name: source_name.to_string(),
-                message: format!("line {line}, column {col}: {}", e.message()),
+                message: format!("line {line}, column {col}: {key}{}", e.message()),
             }
         })?;
         config.validate(source_name)?;
@@ -73,6 +74,31 @@ impl Config {
         };
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        let input = &self.input;
+        if input.scan_angle_min_rad.is_some_and(|v| !(v.is_finite() && v.abs() <= 2.0 * std::f64::consts::PI)) {
+            return bad("input", "scan_angle_min_rad", "must be a finite angle in [-2 pi, 2 pi] radians (or absent: each scan's own)");
+        }
+        if input.scan_angle_increment_rad.is_some_and(|v| !(v.is_finite() && v != 0.0 && v.abs() <= std::f64::consts::PI)) {
+            return bad(
+                "input",
+                "scan_angle_increment_rad",
+                "must be a non-zero angle in [-pi, pi] radians (or absent: each scan's own)",
+            );
+        }
+        if let Some(mount) = &input.laser_mount {
+            let ok = matches!(mount.as_slice(), &[x, y, theta]
+                if x.is_finite() && y.is_finite() && x.abs() <= 100.0 && y.abs() <= 100.0 && theta.is_finite() && theta.abs() <= 2.0 * std::f64::consts::PI);
+            if !ok {
+                return bad(
+                    "input",
+                    "laser_mount",
+                    &format!(
+                        "must be [x, y, theta]: the laser's pose in the robot frame, metres within 100 of the centre and \
+                         radians in [-2 pi, 2 pi] (or absent: the input's own), got {mount:?}"
+                    ),
+                );
+            }
+        }
         if !positive(self.grid.resolution_m) || self.grid.resolution_m > 10.0 {
             return bad("grid", "resolution_m", "must be in (0, 10] metres");
         }
@@ -161,6 +187,28 @@ impl Config {
     }
 }
 
+/// "[section] key" of a `key = value` line whose value holds `offset`, for parse
+/// errors about a value (a wrong type, an unknown variant).
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let (key, _) = text[start..offset].split_once('=')?;
+    let key = key.trim();
+    if key.is_empty() || key.starts_with('#') || key.starts_with('[') {
+        return None;
+    }
+    let section = text[..start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && !l.starts_with("[["))
+        .map(|l| l.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string());
+    Some(match section {
+        Some(section) => format!("[{section}] {key}"),
+        None => key.to_string(),
+    })
+}
+
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
@@ -177,7 +225,8 @@ pub enum MotionSource {
     Odometry,
 }
 
-/// Which scans are read, and which pose stream moves the robot between them.
+/// Which scans are read, which pose stream moves the robot between them, and
+/// overrides of what the input says about its laser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InputConfig {
@@ -185,11 +234,59 @@ pub struct InputConfig {
     pub laser_id: u8,
     /// "lodometry" (default) or "odometry".
     pub motion: MotionSource,
+    /// The odometry of a scan whose message carries none (every ROS bag scan, RAWLASER
+    /// lines): "interpolate" (default) at its stamp, or "latest", the last odometry
+    /// record before it in the input's record order (see [`ScanOdometry`]).
+    pub scan_odometry: ScanOdometry,
+    /// Overrides, for every scan of the laser, the angle of beam 0 in the laser frame
+    /// (radians); absent: each message's own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scan_angle_min_rad: Option<f64>,
+    /// Overrides, for every scan of the laser, the angle between beams (radians);
+    /// absent: each message's own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scan_angle_increment_rad: Option<f64>,
+    /// Overrides the laser's mount pose in the robot frame (base_from_laser), as
+    /// `[x_m, y_m, theta_rad]`; absent: the input's (a log's pose triples, a bag's
+    /// /tf_static).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub laser_mount: Option<Vec<f64>>,
 }
 
 impl Default for InputConfig {
     fn default() -> Self {
-        InputConfig { laser_id: 1, motion: MotionSource::Lodometry }
+        InputConfig {
+            laser_id: 1,
+            motion: MotionSource::Lodometry,
+            scan_odometry: ScanOdometry::Interpolate,
+            scan_angle_min_rad: None,
+            scan_angle_increment_rad: None,
+            laser_mount: None,
+        }
+    }
+}
+
+impl InputConfig {
+    /// The scan with the configured overrides of its beam angles and mount in place
+    /// (a validated config's; the fields not overridden are the message's own).
+    pub fn override_geometry(&self, scan: &mut LaserScan) {
+        if let Some(angle_min_rad) = self.scan_angle_min_rad {
+            scan.angle_min_rad = angle_min_rad;
+        }
+        if let Some(angle_increment_rad) = self.scan_angle_increment_rad {
+            scan.angle_increment_rad = angle_increment_rad;
+        }
+        if let Some(mount) = self.laser_mount_pose() {
+            scan.robot_from_laser = mount;
+        }
+    }
+
+    /// `laser_mount` as a pose, if set (and three numbers long).
+    pub fn laser_mount_pose(&self) -> Option<Pose2> {
+        match self.laser_mount.as_deref() {
+            Some(&[x, y, theta]) => Some(Pose2::new(x, y, theta)),
+            _ => None,
+        }
     }
 }
 
@@ -437,6 +534,59 @@ mod tests {
     }
 
     #[test]
+    fn input_overrides_parse_apply_and_round_trip() {
+        let c = Config::default();
+        assert!(!c.to_toml().contains("scan_angle") && !c.to_toml().contains("laser_mount"), "{}", c.to_toml());
+        let text = "[input]\nscan_odometry = \"latest\"\nscan_angle_min_rad = -1.5707963267948966\n\
+                    scan_angle_increment_rad = 0.017453292519943295\nlaser_mount = [-0.04, 0.0, 0.0]\n";
+        let c = Config::from_toml(text, "t.toml").expect("parses");
+        assert_eq!(c.input.scan_odometry, ScanOdometry::Latest);
+        assert_eq!(c.input.scan_angle_min_rad, Some(-std::f64::consts::FRAC_PI_2));
+        assert_eq!(c.input.scan_angle_increment_rad, Some(std::f64::consts::PI / 180.0));
+        let back = Config::from_toml(&c.to_toml(), "back").expect("round trip");
+        assert_eq!(back, c);
+        let mut scan = LaserScan { angle_min_rad: -1.0, angle_increment_rad: 0.5, robot_from_laser: Pose2::new(0.1, 0.2, 0.3), ..LaserScan::default() };
+        let untouched = scan.clone();
+        Config::default().input.override_geometry(&mut scan);
+        assert_eq!(scan, untouched);
+        c.input.override_geometry(&mut scan);
+        assert_eq!((scan.angle_min_rad, scan.angle_increment_rad), (-std::f64::consts::FRAC_PI_2, std::f64::consts::PI / 180.0));
+        assert_eq!(scan.robot_from_laser, Pose2::new(-0.04, 0.0, 0.0));
+        // One override alone leaves the rest as the message has it.
+        let only = Config::from_toml("[input]\nlaser_mount = [0.2, 0.0, 3.0]\n", "t.toml").expect("parses");
+        let mut scan = untouched.clone();
+        only.input.override_geometry(&mut scan);
+        assert_eq!((scan.angle_min_rad, scan.angle_increment_rad), (-1.0, 0.5));
+        assert_eq!(scan.robot_from_laser, Pose2::new(0.2, 0.0, 3.0));
+    }
+
+    #[test]
+    fn bad_input_overrides_name_the_field() {
+        for (text, field) in [
+            ("scan_angle_increment_rad = 0.0", "scan_angle_increment_rad"),
+            ("scan_angle_increment_rad = nan", "scan_angle_increment_rad"),
+            ("scan_angle_increment_rad = 4.0", "scan_angle_increment_rad"),
+            ("scan_angle_min_rad = inf", "scan_angle_min_rad"),
+            ("laser_mount = [0.1, 0.0]", "laser_mount"),
+            ("laser_mount = [0.1, 0.0, 0.0, 0.0]", "laser_mount"),
+            ("laser_mount = [0.1, nan, 0.0]", "laser_mount"),
+            ("laser_mount = [1000.0, 0.0, 0.0]", "laser_mount"),
+        ] {
+            let e = Config::from_toml(&format!("[input]\n{text}\n"), "bags.toml").unwrap_err().to_string();
+            assert!(e.starts_with("bags.toml: [input] ") && e.contains(field), "{text}: {e}");
+        }
+        // Wrong types: the parser's message, with the line and the key.
+        for (text, field) in [
+            ("scan_odometry = \"nearest\"", "scan_odometry"),
+            ("laser_mount = \"behind\"", "laser_mount"),
+            ("scan_angle_increment_rad = \"1deg\"", "scan_angle_increment_rad"),
+        ] {
+            let e = Config::from_toml(&format!("[input]\n{text}\n"), "bags.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("bags.toml: line 2, column {}: [input] {field}: ", field.len() + 4)), "{text}: {e}");
+        }
+    }
+
+    #[test]
     fn errors_name_the_place() {
         let e = Config::from_toml("[filter]\nparticles = \"many\"\n", "t.toml").unwrap_err().to_string();
         assert!(e.contains("t.toml") && e.contains("line 2"), "{e}");
@@ -444,5 +594,7 @@ mod tests {
         assert!(e.contains("[grid] resolution_m"), "{e}");
         let e = Config::from_toml("[sensr]\n", "t.toml").unwrap_err().to_string();
         assert!(e.contains("sensr"), "{e}");
+        let e = Config::from_toml("# c\n[filter]\nparticles = \"many\"\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("line 3, column 13: [filter] particles: invalid type"), "{e}");
     }
 }

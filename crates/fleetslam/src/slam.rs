@@ -5,7 +5,7 @@
 //! `step`, so a caller can show progress or stop early; the partial map and
 //! trajectory are available at any moment.
 
-use crate::config::{Config, ConfigError, MotionSource, SensorConfig};
+use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
@@ -41,17 +41,32 @@ impl ScanRecord {
     }
 }
 
-/// One laser's scans of a log, each with its odometry pose.
-pub fn scan_records(log: &CarmenLog, laser_id: u8) -> Result<Vec<ScanRecord>, SlamError> {
+/// The scans of the `[input]` laser of a log, each with its odometry pose (as
+/// `[input] scan_odometry` says for scans without their own) and with the `[input]`
+/// geometry overrides in place: what the filter and the front end get.
+pub fn scan_records(log: &CarmenLog, input: &InputConfig) -> Result<Vec<ScanRecord>, SlamError> {
+    let laser_id = input.laser_id;
     let scans = log.scans_of(laser_id);
     if scans.is_empty() {
         return Err(SlamError::NoScans { source_name: log.source.clone(), laser_id, total: log.scans.len() });
     }
-    let odometry = log.scan_odometry(&scans)?;
+    Ok(records_of(log, &scans, input)?)
+}
+
+/// [`scan_records`] of the given scans (none is fine).
+///
+/// # Errors
+/// As [`CarmenLog::scan_odometry`]: a scan with no odometry at all.
+pub fn records_of(log: &CarmenLog, scans: &[&LaserScan], input: &InputConfig) -> Result<Vec<ScanRecord>, ParseError> {
+    let odometry = log.scan_odometry_by(scans, input.scan_odometry)?;
     Ok(scans
-        .into_iter()
+        .iter()
         .zip(odometry)
-        .map(|(scan, odom)| ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })
+        .map(|(&scan, odom)| {
+            let mut scan = scan.clone();
+            input.override_geometry(&mut scan);
+            ScanRecord { stamp_secs: scan.stamp_secs, odom, scan }
+        })
         .collect())
 }
 
@@ -96,7 +111,7 @@ pub struct SingleRobotMapper {
 impl SingleRobotMapper {
     pub fn new(log: &CarmenLog, config: Config) -> Result<Self, SlamError> {
         config.validate("config")?;
-        let records = scan_records(log, config.input.laser_id)?;
+        let records = scan_records(log, &config.input)?;
         let mut mapper = Self::from_records(records, config);
         mapper.seen = log.detections.iter().map(|d| (d.stamp_secs, d.observed_in_observer)).collect();
         mapper.seen.sort_by(|a, b| a.0.total_cmp(&b.0));

@@ -25,7 +25,7 @@
 //! the action model's floor noise re-spreads its hypotheses and its own scans weigh
 //! them again.
 
-use crate::config::{Config, ConfigError, MotionSource, TeamConfig, TeamMode};
+use crate::config::{Config, ConfigError, InputConfig, MotionSource, TeamConfig, TeamMode};
 use crate::filter::particles::{mask_near, Teammates};
 use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
@@ -33,7 +33,7 @@ use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
-use crate::slam::{chain_by_motion, odometry_moves, scan_records, ScanRecord, SlamError};
+use crate::slam::{chain_by_motion, odometry_moves, records_of, scan_records, ScanRecord, SlamError};
 use crate::frontend::{Lodometry, LodometryStats};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -93,11 +93,11 @@ pub struct TeamRobotData {
 impl TeamRobotData {
     /// A robot's data from its log: one laser's scans with their odometry, and the
     /// log's ROBOTSEEN lines.
-    pub fn from_log(name: &str, log: &CarmenLog, laser_id: u8) -> Result<Self, SlamError> {
+    pub fn from_log(name: &str, log: &CarmenLog, input: &InputConfig) -> Result<Self, SlamError> {
         Ok(TeamRobotData {
             name: name.to_string(),
             source: log.source.clone(),
-            records: scan_records(log, laser_id)?,
+            records: scan_records(log, input)?,
             detections: log.detections.clone(),
         })
     }
@@ -516,10 +516,10 @@ impl TeamMapper {
     pub fn push_log(&mut self, r: usize, log: &CarmenLog) -> Result<(usize, usize), TeamError> {
         self.robot_mut(r)?;
         let scans = log.scans_of(self.config.input.laser_id);
-        let odometry = log.scan_odometry(&scans)?;
-        let n = scans.len();
-        for (scan, odom) in scans.into_iter().zip(odometry) {
-            self.push_scan(r, ScanRecord { stamp_secs: scan.stamp_secs, odom, scan: scan.clone() })?;
+        let records = records_of(log, &scans, &self.config.input)?;
+        let n = records.len();
+        for record in records {
+            self.push_scan(r, record)?;
         }
         for seen in &log.detections {
             self.push_detection(r, seen.clone(), &log.source)?;

@@ -2,8 +2,12 @@
 //! odometry from other formats (ROS bags, read in Python) reach the engine.
 //!
 //! Scans get `odom: None`, so [`CarmenLog::scan_odometry`] interpolates the odometry
-//! records at each scan's stamp, as for RAWLASER messages. A record's `line` is its
-//! 1-based index among the records of its kind. Bad values (non-finite stamps or
+//! records at each scan's stamp, as for RAWLASER messages (or, with
+//! [`ScanOdometry::Latest`](super::carmen::ScanOdometry), holds the last one before
+//! the scan). The `line` of a scan or an odometry record is its 1-based position in
+//! the source's record order: `scan_lines` / `odom_lines` where given (a bag's messages
+//! as written), else scans and odometry merged by stamp (odometry first at equal
+//! stamps). A detection's `line` is its 1-based index among the detections. Bad values (non-finite stamps or
 //! poses, mismatched lengths, an impossible scan geometry) are an
 //! [`ParseError::Invalid`] naming the source, the record and the field; nothing panics.
 
@@ -25,6 +29,10 @@ pub struct LogArrays {
     pub odom_stamps_secs: Vec<f64>,
     /// world_from_robot in the odometry frame.
     pub odom_poses: Vec<Pose2>,
+    /// Each scan's and odometry record's position in the source's record order
+    /// (distinct, from 1; gaps allowed), or both empty: merged by stamp.
+    pub scan_lines: Vec<usize>,
+    pub odom_lines: Vec<usize>,
     pub detection_stamps_secs: Vec<f64>,
     pub detection_names: Vec<String>,
     /// The observed robot's centre in the observer's robot frame.
@@ -68,6 +76,7 @@ impl CarmenLog {
         if n == 0 {
             return Err(ParseError::Empty { path: source.to_string(), message: format!("no laser scans in {source}") });
         }
+        let (scan_lines, odom_lines) = record_lines(&a).map_err(invalid)?;
         let finite_pose = |p: &Pose2| p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
         if !finite_pose(&a.robot_from_laser) {
             return Err(invalid(format!("the laser mount pose {:?} is not finite", a.robot_from_laser)));
@@ -97,7 +106,7 @@ impl CarmenLog {
             }
             scans.push(LaserScan {
                 stamp_secs,
-                line: i + 1,
+                line: scan_lines[i],
                 laser_id: 1,
                 angle_min_rad,
                 angle_increment_rad,
@@ -112,7 +121,7 @@ impl CarmenLog {
             if !stamp_secs.is_finite() || !finite_pose(pose) {
                 return Err(invalid(format!("odometry record {}: stamp {stamp_secs} or pose {pose:?} is not finite", i + 1)));
             }
-            odometry.push(OdomRecord { stamp_secs, line: i + 1, pose: Pose2::new(pose.x, pose.y, pose.theta) });
+            odometry.push(OdomRecord { stamp_secs, line: odom_lines[i], pose: Pose2::new(pose.x, pose.y, pose.theta) });
         }
         let mut detections = Vec::with_capacity(d);
         for (i, ((&stamp_secs, name), pose)) in
@@ -136,6 +145,38 @@ impl CarmenLog {
             ..CarmenLog::default()
         })
     }
+}
+
+/// The `line` of each scan and odometry record (see the module doc).
+fn record_lines(a: &LogArrays) -> Result<(Vec<usize>, Vec<usize>), String> {
+    let (n, m) = (a.scan_stamps_secs.len(), a.odom_stamps_secs.len());
+    if a.scan_lines.is_empty() && a.odom_lines.is_empty() {
+        // Merged by stamp, odometry first at equal stamps (as interpolation sees it).
+        let mut order: Vec<(f64, u8, usize)> = (0..m).map(|i| (a.odom_stamps_secs[i], 0, i)).collect();
+        order.extend((0..n).map(|i| (a.scan_stamps_secs[i], 1, i)));
+        order.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        let (mut scan_lines, mut odom_lines) = (vec![0; n], vec![0; m]);
+        for (k, &(_, kind, i)) in order.iter().enumerate() {
+            if kind == 0 { odom_lines[i] = k + 1 } else { scan_lines[i] = k + 1 }
+        }
+        return Ok((scan_lines, odom_lines));
+    }
+    if a.scan_lines.len() != n || a.odom_lines.len() != m {
+        return Err(format!(
+            "{n} scans and {m} odometry records but {} scan_lines and {} odom_lines (give both, or neither)",
+            a.scan_lines.len(),
+            a.odom_lines.len()
+        ));
+    }
+    let mut all: Vec<usize> = a.scan_lines.iter().chain(&a.odom_lines).copied().collect();
+    all.sort_unstable();
+    if all.first() == Some(&0) {
+        return Err("scan_lines and odom_lines count from 1".to_string());
+    }
+    if let Some(w) = all.windows(2).find(|w| w[0] == w[1]) {
+        return Err(format!("record position {} is given twice in scan_lines and odom_lines", w[0]));
+    }
+    Ok((a.scan_lines.clone(), a.odom_lines.clone()))
 }
 
 #[cfg(test)]
@@ -162,6 +203,36 @@ mod tests {
         let poses = log.scan_odometry(&log.scans_of(1)).expect("odometry");
         assert!((poses[2].x - 0.2).abs() < 1e-12);
         assert_eq!(log.scans[1].robot_from_laser, Pose2::new(0.1, 0.0, 0.0));
+    }
+
+    #[test]
+    fn record_order_picks_the_held_odometry() {
+        use crate::io::carmen::ScanOdometry;
+        // Without an order, scans and odometry merge by stamp: scan 3 (t = 0.2) lies
+        // between the records at 0.0 and 1.0 and holds the first.
+        let log = CarmenLog::from_arrays("t", arrays(3)).expect("valid arrays");
+        assert_eq!(log.scans.iter().map(|s| s.line).collect::<Vec<_>>(), vec![2, 3, 4]);
+        assert_eq!(log.odometry.iter().map(|r| r.line).collect::<Vec<_>>(), vec![1, 5]);
+        let held = log.scan_odometry_by(&log.scans_of(1), ScanOdometry::Latest).expect("odometry");
+        assert!(held.iter().all(|p| *p == Pose2::IDENTITY), "{held:?}");
+        // With an order, the record written last before the scan, whatever its stamp.
+        let mut a = arrays(3);
+        a.scan_lines = vec![1, 3, 4];
+        a.odom_lines = vec![5, 2];
+        let log = CarmenLog::from_arrays("t", a).expect("valid arrays");
+        let held = log.scan_odometry_by(&log.scans_of(1), ScanOdometry::Latest).expect("odometry");
+        // Scan 1 comes before any record: the first one in record order (odom 2).
+        assert_eq!(held, vec![Pose2::new(1.0, 0.0, 0.0); 3]);
+        let interpolated = log.scan_odometry(&log.scans_of(1)).expect("odometry");
+        assert!((interpolated[2].x - 0.2).abs() < 1e-12);
+        for (scan_lines, odom_lines, needle) in
+            [(vec![1, 2, 3], vec![4], "give both"), (vec![0, 2, 3], vec![4, 5], "from 1"), (vec![1, 2, 3], vec![3, 4], "twice")]
+        {
+            let mut a = arrays(3);
+            (a.scan_lines, a.odom_lines) = (scan_lines, odom_lines);
+            let e = CarmenLog::from_arrays("b.bag", a).unwrap_err().to_string();
+            assert!(e.contains("b.bag") && e.contains(needle), "{e}");
+        }
     }
 
     #[test]

@@ -223,6 +223,21 @@ fn parse_lines<R: BufRead>(mut reader: R, source: &str, first_line: usize, need_
     parser.finish(need_scans)
 }
 
+/// How a scan that carries no odometry pose of its own (RAWLASER lines, every scan
+/// of a ROS bag) gets one: `[input] scan_odometry`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScanOdometry {
+    /// The odometry records linearly interpolated at the scan's stamp (the default).
+    #[default]
+    Interpolate,
+    /// The last odometry record before the scan in the input's record order (`line`:
+    /// a log's lines, a bag's messages as written), held, not interpolated: what a
+    /// CARMEN logger attaches to each laser line, so what a bag made from such a log
+    /// needs to give the log's odometry back.
+    Latest,
+}
+
 impl CarmenLog {
     /// Scans of one laser (default pipelines use laser_id 1) in file order.
     pub fn scans_of(&self, laser_id: u8) -> Vec<&LaserScan> {
@@ -237,24 +252,44 @@ impl CarmenLog {
     /// [`ParseError::Empty`], naming the file and the scan's line, if a scan has no
     /// odometry of its own and the log has no `ODOM` records.
     pub fn scan_odometry(&self, scans: &[&LaserScan]) -> Result<Vec<Pose2>, ParseError> {
+        self.scan_odometry_by(scans, ScanOdometry::Interpolate)
+    }
+
+    /// As [`CarmenLog::scan_odometry`], with the odometry of scans that carry none
+    /// taken as `how` says: interpolated at the scan's stamp, or the last record
+    /// before the scan's `line` (the first record for scans before any).
+    ///
+    /// # Errors
+    /// As [`CarmenLog::scan_odometry`].
+    pub fn scan_odometry_by(&self, scans: &[&LaserScan], how: ScanOdometry) -> Result<Vec<Pose2>, ParseError> {
         // Stamps are not guaranteed monotonic in file order (several hosts log);
-        // interpolate over a time-sorted view.
-        let mut by_time: Vec<&OdomRecord> = Vec::new();
+        // interpolate over a time-sorted view, or hold over a line-sorted one.
+        let mut sorted: Vec<&OdomRecord> = Vec::new();
         if scans.iter().any(|s| s.odom.is_none()) {
-            by_time = self.odometry.iter().collect();
-            by_time.sort_by(|a, b| a.stamp_secs.total_cmp(&b.stamp_secs));
+            sorted = self.odometry.iter().collect();
+            match how {
+                ScanOdometry::Interpolate => sorted.sort_by(|a, b| a.stamp_secs.total_cmp(&b.stamp_secs)),
+                ScanOdometry::Latest => sorted.sort_by_key(|r| r.line),
+            }
         }
+        let odometry_of = |scan: &LaserScan| match how {
+            ScanOdometry::Interpolate => interpolate_odometry(&sorted, scan.stamp_secs),
+            ScanOdometry::Latest => {
+                let before = sorted.partition_point(|r| r.line < scan.line);
+                sorted.get(before.saturating_sub(1)).map(|r| r.pose)
+            }
+        };
         scans
             .iter()
             .map(|scan| match scan.odom {
                 Some(pose) => Ok(pose),
-                None => interpolate_odometry(&by_time, scan.stamp_secs).ok_or_else(|| {
+                None => odometry_of(scan).ok_or_else(|| {
                     ParseError::Empty {
                         path: self.source.clone(),
                         message: format!(
                             "the scan at line {} (laser {}, t = {} s) has no odometry: its \
                              message carries no robot pose and the file has no ODOM records \
-                             to interpolate",
+                             to take it from",
                             scan.line, scan.laser_id, scan.stamp_secs
                         ),
                     }

@@ -1,19 +1,19 @@
 //! A log back as CARMEN lines (a bag replayed by a networked node goes over the
 //! wire, and into the node's logs, in the same text form as a CARMEN log).
 
-use crate::io::carmen::{CarmenLog, ParseError};
+use crate::io::carmen::{CarmenLog, ParseError, ScanOdometry};
 use crate::sim::output::{odom_line, robotlaser_line, robotseen_line, BeamGeometry};
 
 /// The log's ODOM records, one laser's scans (as ROBOTLASER lines with their
-/// odometry, the message's own or interpolated) and its ROBOTSEEN detections, one
+/// odometry, the message's own or else as `how` says) and its ROBOTSEEN detections, one
 /// line each (no newline), in time order; at one stamp ODOM, then ROBOTSEEN, then the
 /// scan. The reader gives back the same records (ranges to the millimetre).
 ///
 /// # Errors
 /// As [`CarmenLog::scan_odometry`]: a scan with no odometry at all.
-pub fn carmen_lines(log: &CarmenLog, laser_id: u8, host: &str) -> Result<Vec<String>, ParseError> {
+pub fn carmen_lines(log: &CarmenLog, laser_id: u8, how: ScanOdometry, host: &str) -> Result<Vec<String>, ParseError> {
     let scans = log.scans_of(laser_id);
-    let odometry = log.scan_odometry(&scans)?;
+    let odometry = log.scan_odometry_by(&scans, how)?;
     let mut lines: Vec<(f64, u8, String)> = Vec::with_capacity(scans.len() + log.odometry.len() + log.detections.len());
     for o in &log.odometry {
         let mut s = String::new();
@@ -56,7 +56,7 @@ mod tests {
                     ROBOTSEEN b 1.0 0.5 0.2 1.6 h 1.6\n\
                     ODOM 1.0 0.0 0.0 0 0 0 2.0 h 2.0\n";
         let log = parse_carmen_piece(text, "t.clf", 1).unwrap();
-        let lines = carmen_lines(&log, 1, "h").unwrap();
+        let lines = carmen_lines(&log, 1, ScanOdometry::Interpolate, "h").unwrap();
         assert_eq!(lines.len(), 4);
         assert!(lines[1].starts_with("ROBOTLASER1 ") && lines[2].starts_with("ROBOTSEEN b "), "{lines:?}");
         let back = parse_carmen_piece(&(lines.join("\n") + "\n"), "back.clf", 1).unwrap();
