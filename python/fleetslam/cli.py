@@ -309,7 +309,10 @@ def _cmd_node(args: argparse.Namespace) -> int:
         args.data.mkdir(parents=True, exist_ok=True)
         source = None
         if args.source is not None:
-            source = ReplaySource(args.source, args.robot, args.rate, laser_id=int(parse_laser(config)))
+            from fleetslam.config import parse_toml
+
+            source = ReplaySource(args.source, args.robot, args.rate, laser_id=int(parse_laser(config)),
+                                  scan_odometry=parse_toml(config)["input"]["scan_odometry"])
         node = Node(opts, source)
     except _input_errors() + (ZenohMissing,) as e:
         return _error(str(e))

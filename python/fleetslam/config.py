@@ -25,7 +25,7 @@ def default_config_toml() -> str:
 
 
 def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
-    """Writes a config of flat sections (numbers, booleans, strings) as TOML."""
+    """Writes a config of flat sections (numbers, booleans, strings, and lists of them) as TOML."""
 
     def value(v: Any) -> str:
         if isinstance(v, bool):
@@ -34,7 +34,9 @@ def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
             return repr(v)
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        raise TypeError(f"config values must be numbers, booleans or strings, not {type(v).__name__}")
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"config values must be numbers, booleans, strings or lists of them, not {type(v).__name__}")
 
     lines = []
     for section, fields in config.items():

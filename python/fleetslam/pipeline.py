@@ -167,7 +167,7 @@ def run_map(
         outputs.append(os.fspath(bag_out))
     if drift_figure and len(poses) > 1:
         laser_id = config["input"]["laser_id"]
-        estimates = {"odometry": log.scan_odometry(laser_id)[: len(poses)]}
+        estimates = {"odometry": log.scan_odometry(laser_id, config["input"]["scan_odometry"])[: len(poses)]}
         if config["input"]["motion"] == "lodometry":
             estimates["lodometry"] = mapper.motion_poses()
         plot_drift(outdir / "drift.png", stamps, poses, estimates, title=f"{Path(log_path).name}: drift against the SLAM result")

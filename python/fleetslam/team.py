@@ -278,7 +278,7 @@ def run_team(
     )
     outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
     if bag_out is not None:
-        _write_team_mcap(bag_out, mapper, dict(logs), reports, config["input"]["laser_id"], prob, resolution_m, origin_xy)
+        _write_team_mcap(bag_out, mapper, dict(logs), reports, config["input"], prob, resolution_m, origin_xy)
         outputs.append(os.fspath(bag_out))
 
     if robot_maps and not interrupted:
@@ -369,7 +369,7 @@ def update_ms_by_backlog(update_secs: np.ndarray, backlog: np.ndarray, bins: int
     return out
 
 
-def _write_team_mcap(out: Path, mapper, logs, reports, laser_id: int, prob, resolution_m, origin_xy) -> None:
+def _write_team_mcap(out: Path, mapper, logs, reports, input_config: dict, prob, resolution_m, origin_xy) -> None:
     """--bag-out: the map, each joined robot's path on /<robot>/path, and on /tf_static
     map -> <robot>/odom = pose_in_map(last scan) * odom_pose(last scan)^-1."""
     from fleetslam.io.bags import write_results_mcap
@@ -384,7 +384,8 @@ def _write_team_mcap(out: Path, mapper, logs, reports, laser_id: int, prob, reso
             continue
         paths[f"/{name}/path"] = (stamps, poses)
         log = logs[name]
-        scan_stamps, odom = log.scan_stamps(laser_id), log.scan_odometry(laser_id)
+        laser_id = input_config["laser_id"]
+        scan_stamps, odom = log.scan_stamps(laser_id), log.scan_odometry(laser_id, input_config["scan_odometry"])
         k = int(np.argmin(np.abs(scan_stamps - stamps[-1])))
         transforms[f"{name}/odom"] = map_from_odom(poses[-1], odom[k])
     write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms)

@@ -12,9 +12,18 @@ What is read:
   would shuffle its scans).
 - odometry: ``nav_msgs/msg/Odometry`` (header stamp, ``pose.pose``), or, when the bag
   has no Odometry topic, the ``/tf`` transforms from an odometry frame to the robot's
-  base frame. The engine interpolates it at each scan's stamp.
+  base frame. The engine interpolates it at each scan's stamp, or, with ``[input]
+  scan_odometry = "latest"``, holds the last odometry message before the scan in the
+  bag's record order: a ROS 1 bag's messages in the order they were written (chunk,
+  then place in it), which a bag made from a CARMEN log keeps where its stamps
+  jitter; a ROS 2 bag's record time, odometry first at equal times. Each scan's and
+  odometry message's place in that order goes to the engine as its ``line``.
 - the laser's mount pose: ``/tf_static`` from the base frame to the scan's
   ``header.frame_id`` (chains are composed), projected to the plane; identity if absent.
+
+The reader hands the engine each message's own geometry; ``[input]
+scan_angle_min_rad``, ``scan_angle_increment_rad`` and ``laser_mount`` override it in
+the engine, for bags and logs alike, and show in every run's config.toml.
 
 Topics are found automatically when unambiguous (exactly one LaserScan topic; one
 Odometry topic, else TF); ``scan_topic`` / ``odom_topic`` override. Every problem is a
@@ -23,6 +32,7 @@ Odometry topic, else TF); ``scan_topic`` / ``odom_topic`` override. Every proble
 
 from __future__ import annotations
 
+import heapq
 import math
 import os
 import struct
@@ -97,15 +107,36 @@ def _pick(bag: Path, connections, msgtype: str, topic: Optional[str], what: str,
     return candidates[0] if candidates else None
 
 
-def _tf_edges(reader, connections) -> Dict[Tuple[str, str], List[Tuple[float, Tuple[float, float, float]]]]:
-    """(parent, child) -> [(stamp, parent_from_child)] of every transform on the topics."""
+def _keyed_messages(reader, connections, rank: int):
+    """``reader.messages(connections=connections)`` as (key, connection, time, raw): the
+    keys of all messages sort in the bag's record order. ROS 1: (chunk position, offset
+    in the chunk), the order the messages were written; ROS 2: (record time, `rank`)."""
+    connections = list(connections)
+    owners = {id(getattr(c, "owner", None)) for c in connections}
+    indexes = getattr(getattr(connections[0], "owner", None), "indexes", None) if connections else None
+    if reader.is2 or indexes is None or len(owners) != 1:
+        for conn, t, raw in reader.messages(connections=connections):
+            yield (t, rank), conn, t, raw
+        return
+    # rosbags' ROS 1 reader yields one bag's messages in the order of this merge of its
+    # per-connection indexes; each index entry also says where the message lies.
+    entries = heapq.merge(*[indexes[c.id] for c in connections])
+    for entry, (conn, t, raw) in zip(entries, reader.messages(connections=connections)):
+        if entry.time != t:
+            raise RuntimeError("the bag's index and its messages disagree (record order unknown)")
+        yield (entry.chunk_pos, entry.offset), conn, t, raw
+
+
+def _tf_edges(reader, connections) -> Dict[Tuple[str, str], List[Tuple[float, Tuple[float, float, float], tuple]]]:
+    """(parent, child) -> [(stamp, parent_from_child, record key)] of every transform on
+    the topics (see `_keyed_messages` for the key)."""
     edges: Dict[Tuple[str, str], list] = {}
-    for conn, _, raw in reader.messages(connections=connections):
+    for record, conn, _, raw in _keyed_messages(reader, connections, 0):
         msg = reader.deserialize(raw, conn.msgtype)
         for tf in msg.transforms:
             t, q = tf.transform.translation, tf.transform.rotation
             key = (_frame(tf.header.frame_id), _frame(tf.child_frame_id))
-            edges.setdefault(key, []).append((_stamp_secs(tf.header.stamp), (t.x, t.y, _yaw(q))))
+            edges.setdefault(key, []).append((_stamp_secs(tf.header.stamp), (t.x, t.y, _yaw(q)), record))
     return edges
 
 
@@ -125,7 +156,9 @@ def _mount(static: Dict[Tuple[str, str], list], laser_frame: str, base_frame: Op
 
 def read_bag_arrays(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None) -> dict:
     """The scans, odometry and laser mount of one robot in a bag, as arrays (the
-    keyword arguments of ``_native.log_from_arrays``, less ``source``)."""
+    keyword arguments of ``_native.log_from_arrays``, less ``source``), with each
+    scan's and odometry message's place in the bag's record order (``scan_lines``,
+    ``odom_lines``)."""
     bag = Path(path)
     reader = _open_checked(bag)
     try:
@@ -153,10 +186,11 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
         raise FormatError(bag, f"no odometry: no {ODOM_TYPE} topic and no /tf (topics: {_topics_line(conns)})")
 
     # Scans, by header stamp.
-    stamps, ranges, angle_min, angle_inc, max_range, seqs = [], [], [], [], [], []
+    stamps, ranges, angle_min, angle_inc, max_range, seqs, scan_keys = [], [], [], [], [], [], []
     laser_frame = None
-    for conn, _, raw in reader.messages(connections=[c for c in conns if c.topic == scan_topic]):
+    for key, conn, _, raw in _keyed_messages(reader, [c for c in conns if c.topic == scan_topic], 1):
         msg = reader.deserialize(raw, conn.msgtype)
+        scan_keys.append(key)
         if not reader.is2:
             seqs.append(struct.unpack_from("<I", raw, 0)[0])  # ROS 1 Header: seq comes first
         r = np.asarray(msg.ranges, dtype=np.float32).copy()
@@ -169,12 +203,13 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
         laser_frame = laser_frame or _frame(msg.header.frame_id)
 
     # Odometry: Odometry messages, or the odom -> base transforms on /tf.
-    odom_stamps, odom_poses, base_frame = [], [], None
+    odom_stamps, odom_poses, odom_keys, base_frame = [], [], [], None
     odom_conns = [c for c in conns if c.topic == odom_topic]
     if not odom_from_tf:
-        for conn, _, raw in reader.messages(connections=odom_conns):
+        for key, conn, _, raw in _keyed_messages(reader, odom_conns, 0):
             msg = reader.deserialize(raw, conn.msgtype)
             p = msg.pose.pose
+            odom_keys.append(key)
             odom_stamps.append(_stamp_secs(msg.header.stamp))
             odom_poses.append((p.position.x, p.position.y, _yaw(p.orientation)))
             base_frame = base_frame or _frame(msg.child_frame_id) or None
@@ -186,9 +221,10 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
             raise FormatError(bag, f"{odom_topic}: {'no' if not odom_edges else len(odom_edges)} odom->base transforms "
                                    f"to take as odometry (transforms: {pairs}); name an Odometry topic with --odom-topic")
         base_frame = odom_edges[0][1]
-        for stamp, pose in edges[odom_edges[0]]:
+        for stamp, pose, key in edges[odom_edges[0]]:
             odom_stamps.append(stamp)
             odom_poses.append(pose)
+            odom_keys.append(key)
 
     static_conns = [c for c in conns if c.topic == "/tf_static" and c.msgtype == TF_TYPE]
     mount = _mount(_tf_edges(reader, static_conns), laser_frame or "", base_frame) if static_conns else (0.0, 0.0, 0.0)
@@ -196,6 +232,12 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
     unique_seqs = len(seqs) == len(stamps) and len(set(seqs)) == len(seqs)
     order = np.argsort(np.asarray(seqs), kind="stable") if unique_seqs else np.arange(len(stamps))
     odom_order = np.argsort(np.asarray(odom_stamps, dtype=np.float64), kind="stable")
+    # Each message's place in the record order (scans and odometry together), from 1;
+    # TF messages holding several odometry transforms give them consecutive places.
+    keys = [(k, 1, i) for i, k in enumerate(scan_keys)] + [(k, 0, i) for i, k in enumerate(odom_keys)]
+    scan_lines, odom_lines = [0] * len(scan_keys), [0] * len(odom_keys)
+    for place, (_, kind, i) in enumerate(sorted(keys), start=1):
+        (scan_lines if kind else odom_lines)[i] = place
     return dict(
         scan_stamps=np.asarray(stamps, dtype=np.float64)[order],
         ranges=[ranges[i] for i in order],
@@ -205,6 +247,8 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
         robot_from_laser=tuple(float(v) for v in mount),
         odom_stamps=np.asarray(odom_stamps, dtype=np.float64)[odom_order],
         odom_poses=np.asarray(odom_poses, dtype=np.float64).reshape(-1, 3)[odom_order],
+        scan_lines=[scan_lines[i] for i in order],
+        odom_lines=[odom_lines[i] for i in odom_order],
     )
 
 

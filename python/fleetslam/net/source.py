@@ -23,13 +23,14 @@ class ReplaySource:
     """A robot's log (CARMEN .clf/.clf.gz) or bag replayed at `rate` times real time.
     A CARMEN log's lines go out as they are (comments and message types the team
     filter does not read are left out); a bag's scans, odometry and detections go
-    out as ODOM, ROBOTLASER1 and ROBOTSEEN lines."""
+    out as ODOM, ROBOTLASER1 and ROBOTSEEN lines (each scan with its odometry as
+    `scan_odometry` says, the config's `[input] scan_odometry`)."""
 
-    def __init__(self, path: Path, robot: str, rate: float, laser_id: int = 1):
+    def __init__(self, path: Path, robot: str, rate: float, laser_id: int = 1, scan_odometry: str = "interpolate"):
         self.path = Path(path)
         self.rate = rate
         self.skipped: Dict[str, int] = {}
-        self.lines = self._read_bag(robot, laser_id) if _is_bag(self.path) else self._read_carmen()
+        self.lines = self._read_bag(robot, laser_id, scan_odometry) if _is_bag(self.path) else self._read_carmen()
         if not self.lines:
             raise FormatError(self.path, "no records to replay")
         stamps, last = [], float("-inf")
@@ -66,7 +67,7 @@ class ReplaySource:
             lines.append(line)
         return lines
 
-    def _read_bag(self, robot: str, laser_id: int) -> List[str]:
+    def _read_bag(self, robot: str, laser_id: int, scan_odometry: str) -> List[str]:
         from fleetslam.io.bags import read_input, read_team_bag
 
         try:
@@ -75,7 +76,7 @@ class ReplaySource:
             log = None
         if log is None:
             log = read_input(self.path)
-        return log.carmen_lines(laser_id, "bag")
+        return log.carmen_lines(laser_id, "bag", scan_odometry)
 
     def start(self, first: int, now: Optional[float] = None) -> None:
         """Replay from record `first` (the records before it are in the node's log
