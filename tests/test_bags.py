@@ -1,6 +1,7 @@
 """`fleetslam map BAG`: ROS 1 and ROS 2 bags written by the test from the built-in
-example log map like the log itself; the real Intel bag maps like intel.clf.gz; bad
-bags and wrong topics are one-line errors."""
+example log map like the log itself; `[input]` overrides change what the engine gets
+and show in config.toml; the real Intel and fr079 bags, with their configs, map like
+their CARMEN logs; bad bags, wrong topics and bad overrides are one-line errors."""
 
 from __future__ import annotations
 
@@ -34,9 +35,11 @@ def read_room_clf(path: Path):
     return stamps, ranges, odom, max_range
 
 
-def write_bag(clf: Path, out: Path, kind: str, scan_topics=("/scan",)) -> Path:
+def write_bag(clf: Path, out: Path, kind: str, scan_topics=("/scan",), odom_stamp_offset: float = 0.0,
+              mount=(0.0, 0.0, 0.0)) -> Path:
     """The log as a bag: LaserScan on `scan_topics`, Odometry on /odom at the scan
-    stamps (the pose each FLASER line carries), the laser mount on /tf_static."""
+    stamps (the pose each FLASER line carries; written, and recorded, just before its
+    scan, but stamped `odom_stamp_offset` later), the laser `mount` on /tf_static."""
     from rosbags.typesys import Stores, get_typestore
 
     stamps, ranges, odom, max_range = read_room_clf(clf)
@@ -76,15 +79,15 @@ def write_bag(clf: Path, out: Path, kind: str, scan_topics=("/scan",)) -> Path:
         odom_conn = connection("/odom", "nav_msgs/msg/Odometry")
         static = connection("/tf_static", "tf2_msgs/msg/TFMessage")
         t0 = stamps[0]
-        mount = T["geometry_msgs/msg/TransformStamped"](
+        static_tf = T["geometry_msgs/msg/TransformStamped"](
             header=header(t0, "base_link"), child_frame_id="laser",
-            transform=T["geometry_msgs/msg/Transform"](translation=vec(), rotation=quat(0.0)))
-        writer.write(static, int(t0 * 1e9), serialize(T["tf2_msgs/msg/TFMessage"](transforms=[mount]), "tf2_msgs/msg/TFMessage"))
+            transform=T["geometry_msgs/msg/Transform"](translation=vec(mount[0], mount[1]), rotation=quat(mount[2])))
+        writer.write(static, int(t0 * 1e9), serialize(T["tf2_msgs/msg/TFMessage"](transforms=[static_tf]), "tf2_msgs/msg/TFMessage"))
         for i, (t, r, o) in enumerate(zip(stamps, ranges, odom)):
             pose = T["geometry_msgs/msg/Pose"](position=vec(o[0], o[1], kind="geometry_msgs/msg/Point"), orientation=quat(o[2]))
             twist = T["geometry_msgs/msg/Twist"](linear=vec(), angular=vec())
             msg = T["nav_msgs/msg/Odometry"](
-                header=header(t, "odom", i), child_frame_id="base_link",
+                header=header(t + odom_stamp_offset, "odom", i), child_frame_id="base_link",
                 pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
                 twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov))
             writer.write(odom_conn, int(round(t * 1e9)), serialize(msg, "nav_msgs/msg/Odometry"))
@@ -175,20 +178,161 @@ def relation_error(trajectory: Path, relations: Path) -> float:
     return evaluate_relations_files(trajectory, relations).translation_mean_m
 
 
-# Measured (see the bags section of README): intel.bag declares angle_increment =
-# pi/179 where the CARMEN reader uses SICK's 1 deg for 180 beams, and its /odom holds
-# only the log's ODOM lines, not the pose each FLASER line carries: 0.215 m against
-# 0.029 m. Strict, so that a corrected bag (or reader) shows up as XPASS -> FAIL.
-@pytest.mark.xfail(strict=True, reason="intel.bag's beam geometry and odometry differ from intel.clf.gz (0.215 vs 0.029 m)")
-def test_intel_bag_maps_like_the_log(tmp_path):
-    bag, clf, relations = DATASETS / "intel.bag", DATASETS / "intel.clf.gz", DATASETS / "intel.relations"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def engine_inputs(path: Path, config_toml: str = "") -> dict:
+    """What the filter and the front end get of each scan (`Mapper.scan_records`)."""
+    from fleetslam import _native
+    from fleetslam.io.bags import read_input
+
+    return _native.Mapper(read_input(path), config_toml).scan_records()
+
+
+def config_of(tmp_path: Path, text: str) -> str:
+    from fleetslam.config import load_config
+
+    path = tmp_path / "input.toml"
+    path.write_text(text)
+    return load_config(path)
+
+
+OVERRIDES = "[input]\nscan_angle_min_rad = -1.5\nscan_angle_increment_rad = 0.02\nlaser_mount = [-0.04, 0.01, 0.1]\n"
+
+
+@pytest.mark.parametrize("kind,name", [("ros1", "room.bag"), ("ros2", "room_mcap")])
+def test_geometry_overrides_change_what_the_engine_gets(kind, name, room, tmp_path):
+    bag = write_bag(room, tmp_path / name, kind, mount=(0.1, 0.0, 0.0))
+    own = engine_inputs(bag)
+    # Without overrides: each message's own geometry (float32 in the message) and the
+    # /tf_static mount.
+    assert np.all(own["angle_min"] == np.float32(-math.pi / 2)) and np.all(own["angle_increment"] == np.float32(math.pi / 180))
+    np.testing.assert_allclose(own["robot_from_laser"], [[0.1, 0.0, 0.0]] * len(own["stamps"]), atol=1e-12)
+    got = engine_inputs(bag, config_of(tmp_path, OVERRIDES))
+    assert np.all(got["angle_min"] == -1.5) and np.all(got["angle_increment"] == 0.02)
+    assert np.all(got["robot_from_laser"] == [-0.04, 0.01, 0.1])
+    # Nothing else moves: stamps, ranges, odometry, max range.
+    for key in ("stamps", "odometry", "max_range"):
+        np.testing.assert_array_equal(got[key], own[key])
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got["ranges"], own["ranges"]))
+    # One override alone leaves the rest the message's.
+    mount_only = engine_inputs(bag, config_of(tmp_path, "[input]\nlaser_mount = [0.0, 0.0, 0.0]\n"))
+    np.testing.assert_array_equal(mount_only["angle_increment"], own["angle_increment"])
+    assert np.all(mount_only["robot_from_laser"] == 0.0)
+
+
+def test_geometry_overrides_apply_to_carmen_logs_too(room, tmp_path):
+    own = engine_inputs(room)
+    got = engine_inputs(room, config_of(tmp_path, OVERRIDES))
+    assert np.all(own["angle_increment"] == math.pi / 180) and np.all(got["angle_increment"] == 0.02)
+    assert np.all(got["angle_min"] == -1.5) and np.all(got["robot_from_laser"] == [-0.04, 0.01, 0.1])
+    np.testing.assert_array_equal(got["odometry"], own["odometry"])
+
+
+@pytest.mark.parametrize("kind,name", [("ros1", "late.bag"), ("ros2", "late_mcap")])
+def test_latest_odometry_is_the_last_message_recorded_before_each_scan(kind, name, room, tmp_path):
+    # Each odometry message is recorded just before its scan but stamped 0.05 s later:
+    # interpolating at the scan stamps misses the poses, holding the latest one in
+    # record order gives them back.
+    bag = write_bag(room, tmp_path / name, kind, odom_stamp_offset=0.05)
+    carried = np.array(read_room_clf(room)[2])
+    interpolated = engine_inputs(bag)["odometry"]
+    latest = engine_inputs(bag, config_of(tmp_path, '[input]\nscan_odometry = "latest"\n'))["odometry"]
+    def gap(poses):
+        return np.hypot(*(poses[:, :2] - carried[:, :2]).T).max(), np.abs(np.angle(np.exp(1j * (poses[:, 2] - carried[:, 2])))).max()
+
+    assert max(gap(latest)) < 1e-12, gap(latest)
+    assert gap(interpolated)[0] > 0.01, gap(interpolated)
+
+
+def test_config_toml_of_the_run_holds_the_overrides(room, tmp_path):
+    import json
+
+    from fleetslam.config import parse_toml
+
+    bag = write_bag(room, tmp_path / "room.bag", "ros1")
+    cfg = tmp_path / "bag.toml"
+    cfg.write_text(OVERRIDES + 'scan_odometry = "latest"\n')
+    out = tmp_path / "out"
+    assert main(["map", str(bag), "-o", str(out), "--config", str(cfg), "--particles", "3", "-q"]) == 0
+    want = {"scan_angle_min_rad": -1.5, "scan_angle_increment_rad": 0.02, "laser_mount": [-0.04, 0.01, 0.1],
+            "scan_odometry": "latest"}
+    written = parse_toml((out / "config.toml").read_text())["input"]
+    assert {k: written[k] for k in want} == want, written
+    assert {k: json.loads((out / "run.json").read_text())["config"]["input"][k] for k in want} == want
+    # Without them, config.toml says which odometry the scans got, and no overrides.
+    assert main(["map", str(bag), "-o", str(tmp_path / "plain"), "--particles", "3", "-q"]) == 0
+    assert parse_toml((tmp_path / "plain" / "config.toml").read_text())["input"] == {
+        "laser_id": 1, "motion": "lodometry", "scan_odometry": "interpolate"}
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("scan_angle_increment_rad = 0.0", "[input] scan_angle_increment_rad: must be a non-zero angle"),
+        ("scan_angle_min_rad = nan", "[input] scan_angle_min_rad: must be a finite angle"),
+        ("laser_mount = [-0.04, 0.0]", "[input] laser_mount: must be [x, y, theta]"),
+        ('laser_mount = "behind"', "line 2, column 15: [input] laser_mount: invalid type"),
+        ('scan_odometry = "nearest"', "[input] scan_odometry: unknown variant `nearest`"),
+        ("scan_angle_increment = 0.017", "unknown field `scan_angle_increment`"),
+    ],
+)
+def test_bad_overrides_exit_2_naming_the_file_and_field(text, needle, room, tmp_path, capsys):
+    bag = write_bag(room, tmp_path / "r.bag", "ros1")
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f"[input]\n{text}\n")
+    assert main(["map", str(bag), "-o", str(tmp_path / "out"), "-q", "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{cfg}: " in err and needle in err, err
+
+
+def real(name: str):
+    bag, clf, relations = DATASETS / f"{name}.bag", DATASETS / f"{name}.clf.gz", DATASETS / f"{name}.relations"
     if not (bag.exists() and clf.exists() and relations.exists()):
-        pytest.skip(f"needs intel.bag, intel.clf.gz and intel.relations in {DATASETS} (the shared datasets folder)")
+        pytest.skip(f"needs {bag.name}, {clf.name} and {relations.name} in {DATASETS} (the shared datasets folder)")
+    return bag, clf, relations
+
+
+def test_intel_bag_with_its_config_gives_the_engine_the_logs_inputs():
+    from fleetslam.config import load_config
+
+    bag, clf, _ = real("intel")
+    got = engine_inputs(bag, load_config(CONFIGS / "intel-bag.toml"))
+    want = engine_inputs(clf)
+    for key in ("stamps", "angle_min", "angle_increment"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert all(np.array_equal(a, b) for a, b in zip(got["ranges"], want["ranges"]))
+    # The odometry each FLASER line carries, back from the bag's record order; the
+    # headings come through quaternions, which round them by up to an ulp or two.
+    np.testing.assert_array_equal(got["odometry"][:, :2], want["odometry"][:, :2])
+    assert np.abs(got["odometry"][:, 2] - want["odometry"][:, 2]).max() <= 4.5e-16
+    # The log's mount is the difference of two equal pose triples: zero, up to rounding.
+    assert np.all(got["robot_from_laser"] == 0.0) and np.abs(want["robot_from_laser"]).max() < 1e-13
+    # The bag says range_max 80 m, the log's reader 81.8 m: no reading lies between,
+    # and the sensor model uses 30 m of either, so the same beams are returns.
+    ranges = np.concatenate(want["ranges"])
+    assert set(got["max_range"]) == {80.0} and set(want["max_range"]) == {81.8}
+    assert not np.any((ranges >= 80.0) & (ranges < 81.8))
+
+
+@pytest.mark.parametrize("name", ["intel", "fr079"])
+def test_real_bag_with_its_config_maps_like_the_log(name, tmp_path):
+    # Intel: the engine's inputs are the log's (see above), and the outputs come out
+    # byte for byte the same (measured at seeds 1-3). fr079: the odometry poses its
+    # FLASER lines carry are not in the bag (interpolating /odom comes within 2.7 mm
+    # of them on average), so the runs differ a little: at seeds 1-3, 0.035 m against
+    # 0.034 m. Default config, seed 1, for both.
+    bag, clf, relations = real(name)
     errors = {}
-    for name, path in (("bag", bag), ("log", clf)):
-        assert main(["map", str(path), "-o", str(tmp_path / name), "-q"]) == 0
-        errors[name] = relation_error(tmp_path / name / "trajectory.tum", relations)
-    assert abs(errors["bag"] - errors["log"]) < 0.01, errors
+    for kind, path, extra in (("bag", bag, ["--config", str(CONFIGS / f"{name}-bag.toml")]), ("log", clf, [])):
+        assert main(["map", str(path), "-o", str(tmp_path / kind), "-q", *extra]) == 0
+        errors[kind] = relation_error(tmp_path / kind / "trajectory.tum", relations)
+    if name == "intel":
+        assert (tmp_path / "bag" / "trajectory.tum").read_bytes() == (tmp_path / "log" / "trajectory.tum").read_bytes(), errors
+        assert (tmp_path / "bag" / "map.pgm").read_bytes() == (tmp_path / "log" / "map.pgm").read_bytes()
+    else:
+        assert abs(errors["bag"] - errors["log"]) < 0.005, errors
+    assert errors["log"] < 0.04, errors
 
 
 def test_bag_out_reads_back(room, tmp_path):
