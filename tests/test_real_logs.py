@@ -104,3 +104,18 @@ def test_outputs_cover_every_scan(name, outputs):
     assert run["timings"]["real_time_factor"] > 1.0
     lines = [l for l in (out / "trajectory.tum").read_text().splitlines() if not l.startswith("#")]
     assert len(lines) == run["counts"]["scans_in_log"]
+
+
+REFINED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "refined.toml"
+
+
+def test_refined_config_keeps_intel_straight_where_the_plain_filter_bends(tmp_path):
+    """Seed 3 is one of the plain filter's bad Intel seeds (0.209 m, bent early loops);
+    with `configs/refined.toml` it gives 0.038 m (README, Refinement)."""
+    out = tmp_path / "intel-refined"
+    assert main(["map", str(DATASETS / "intel.clf.gz"), "-o", str(out), "-q", "--seed", "3",
+                 "--config", str(REFINED_CONFIG)]) == 0
+    slam = evaluate_relations_files(out / "trajectory.tum", DATASETS / "intel.relations")
+    print(f"intel (refined, seed 3): {slam.summary()}")
+    assert slam.matched == slam.total
+    assert slam.translation_mean_m < 0.07, slam.summary()  # GMapping's published 0.070 m

@@ -153,11 +153,14 @@ impl Config {
         if !positive(self.sensor.likelihood_scale) {
             return bad("sensor", "likelihood_scale", "must be > 0");
         }
-        if !positive(self.refine.linear_step_m) || self.refine.linear_step_m > 1.0 {
-            return bad("refine", "linear_step_m", "must be in (0, 1] metres");
+        if !non_negative(self.refine.linear_step_m) || self.refine.linear_step_m > 1.0 {
+            return bad("refine", "linear_step_m", "must be in [0, 1] metres");
         }
-        if !positive(self.refine.angular_step_rad) || self.refine.angular_step_rad > 1.0 {
-            return bad("refine", "angular_step_rad", "must be in (0, 1] radians");
+        if !non_negative(self.refine.angular_step_rad) || self.refine.angular_step_rad > 1.0 {
+            return bad("refine", "angular_step_rad", "must be in [0, 1] radians");
+        }
+        if !non_negative(self.refine.prior_scale) {
+            return bad("refine", "prior_scale", "must be a finite number >= 0");
         }
         if self.refine.halvings > 10 {
             return bad("refine", "halvings", "must be at most 10");
@@ -379,9 +382,11 @@ impl Default for SensorConfig {
 }
 
 /// Each particle's drawn pose can be refined by climbing the sensor model against its
-/// own map (see `models/refine.rs`). Off by default: with laser-stabilized odometry
-/// the paper's plain filter maps better (it keeps the particles diverse for loop
-/// closures); with raw odometry, turn it on.
+/// own map, held near the drawn pose by the action model's density (see
+/// `models/refine.rs`). Off by default (the paper's filter). On Intel it removes the
+/// bent early loops that 2 seeds of 6 give (all 6 within 0.026-0.038 m), but it made
+/// ACES (0.088 against 0.075 m over 6 seeds) and the simulated teams worse and costs
+/// about twice the filter's time: `configs/refined.toml` turns it on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
@@ -392,11 +397,15 @@ pub struct RefineConfig {
     pub halvings: u32,
     /// Bound on sensor-model evaluations per particle and update.
     pub max_evaluations: u32,
+    /// Weight of the action model's density in the climb: the climb maximises
+    /// log S + prior_scale · log A, so it cannot slide far from the drawn pose where
+    /// the map does not pin it (along a corridor). 0: S alone.
+    pub prior_scale: f64,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { enabled: false, linear_step_m: 0.05, angular_step_rad: 0.02, halvings: 3, max_evaluations: 60 }
+        RefineConfig { enabled: false, linear_step_m: 0.02, angular_step_rad: 0.01, halvings: 1, max_evaluations: 20, prior_scale: 0.1 }
     }
 }
 

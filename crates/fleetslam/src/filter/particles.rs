@@ -10,7 +10,7 @@ use crate::filter::resample::{effective_sample_size, normalized_weights, systema
 use crate::filter::rng::{stream, RESAMPLE_LANE};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
-use crate::models::{integrate_scan_within, refine_pose, MotionModel, PreparedScan, SensorModel};
+use crate::models::{integrate_scan_within, refine_pose, MotionModel, PreparedScan, Prior, SensorModel};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -121,13 +121,23 @@ impl ParticleFilter {
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
-            let drawn = match motion {
-                Motion::Stay => before,
-                Motion::Forward(u) => motion_model.sample_forward(&before, &u, &mut rng),
-                Motion::Reverse(u) => motion_model.sample_reverse(&before, &u, &mut rng),
+            let (drawn, prior) = match motion {
+                Motion::Stay => {
+                    let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&Pose2::IDENTITY);
+                    (before, Prior { translation_std_m, rotation_std_rad })
+                }
+                Motion::Forward(u) | Motion::Reverse(u) => {
+                    let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&u);
+                    let drawn = if let Motion::Forward(_) = motion {
+                        motion_model.sample_forward(&before, &u, &mut rng)
+                    } else {
+                        motion_model.sample_reverse(&before, &u, &mut rng)
+                    };
+                    (drawn, Prior { translation_std_m, rotation_std_rad })
+                }
             };
             let masked = teammates.mask(&p.instances, instance, &drawn, scan);
-            let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan));
+            let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
             let Some(robot) = p.instances.get_mut(instance) else { return };
             robot.pose = pose;
             p.log_weight += log_likelihood;

@@ -9,6 +9,6 @@ pub mod sensor;
 
 pub use mapping::{integrate_scan, integrate_scan_within};
 pub use motion::MotionModel;
-pub use refine::refine_pose;
+pub use refine::{refine_pose, Prior};
 pub use scan::PreparedScan;
 pub use sensor::SensorModel;
