@@ -121,21 +121,13 @@ impl ParticleFilter {
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
-            let (drawn, prior) = match motion {
-                Motion::Stay => {
-                    let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&Pose2::IDENTITY);
-                    (before, Prior { translation_std_m, rotation_std_rad })
-                }
-                Motion::Forward(u) | Motion::Reverse(u) => {
-                    let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&u);
-                    let drawn = if let Motion::Forward(_) = motion {
-                        motion_model.sample_forward(&before, &u, &mut rng)
-                    } else {
-                        motion_model.sample_reverse(&before, &u, &mut rng)
-                    };
-                    (drawn, Prior { translation_std_m, rotation_std_rad })
-                }
+            let (drawn, increment) = match motion {
+                Motion::Stay => (before, Pose2::IDENTITY),
+                Motion::Forward(u) => (motion_model.sample_forward(&before, &u, &mut rng), u),
+                Motion::Reverse(u) => (motion_model.sample_reverse(&before, &u, &mut rng), u),
             };
+            let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&increment);
+            let prior = Prior { translation_std_m, rotation_std_rad };
             let masked = teammates.mask(&p.instances, instance, &drawn, scan);
             let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
             let Some(robot) = p.instances.get_mut(instance) else { return };
