@@ -111,16 +111,21 @@ mod tests {
         PreparedScan::new(&ranges, -std::f64::consts::PI, 2.0 * std::f64::consts::PI / n as f64, 81.9, &Pose2::IDENTITY, cfg)
     }
 
-    #[test]
-    fn climbs_back_to_a_known_offset() {
+    /// The sensor model, the room scan and a map made of it three times, at the origin.
+    fn mapped_room() -> (SensorModel, PreparedScan, TiledGrid) {
         let sensor_cfg = SensorConfig::default();
         let grid_cfg = GridConfig::default();
-        let sensor = SensorModel::new(&sensor_cfg, &grid_cfg);
         let scan = room_scan(&sensor_cfg);
         let mut grid = TiledGrid::new(grid_cfg.resolution_m);
         for _ in 0..3 {
             integrate_scan(&mut grid, &grid_cfg, &Pose2::IDENTITY, &scan);
         }
+        (SensorModel::new(&sensor_cfg, &grid_cfg), scan, grid)
+    }
+
+    #[test]
+    fn climbs_back_to_a_known_offset() {
+        let (sensor, scan, grid) = mapped_room();
         let start = Pose2::new(0.08, -0.06, 0.04);
         let on = RefineConfig { enabled: true, ..RefineConfig::default() };
         let (pose, score) = refine_pose(&on, &sensor, &grid, start, &scan, PRIOR);
@@ -130,14 +135,7 @@ mod tests {
 
     #[test]
     fn the_prior_holds_the_climb_near_the_drawn_pose() {
-        let sensor_cfg = SensorConfig::default();
-        let grid_cfg = GridConfig::default();
-        let sensor = SensorModel::new(&sensor_cfg, &grid_cfg);
-        let scan = room_scan(&sensor_cfg);
-        let mut grid = TiledGrid::new(grid_cfg.resolution_m);
-        for _ in 0..3 {
-            integrate_scan(&mut grid, &grid_cfg, &Pose2::IDENTITY, &scan);
-        }
+        let (sensor, scan, grid) = mapped_room();
         let start = Pose2::new(0.08, -0.06, 0.04);
         let climb = |prior_scale: f64, prior: Prior| {
             let config = RefineConfig { enabled: true, prior_scale, ..RefineConfig::default() };
