@@ -116,18 +116,25 @@ impl ParticleFilter {
         self.stats.updates += 1;
         let (seed, motion_model, sensor, refine) = (self.seed, &self.motion, &self.sensor, &self.refine);
 
+        // The action model's spread for this update, the refinement's prior (the same
+        // for every particle).
+        let increment = match motion {
+            Motion::Stay => Pose2::IDENTITY,
+            Motion::Forward(u) | Motion::Reverse(u) => u,
+        };
+        let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&increment);
+        let prior = Prior { translation_std_m, rotation_std_rad };
+
         // Predict (A or Ā, then the scan-matching refinement) and weigh (S against
         // the particle's own map, before M sees the scan).
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
-            let (drawn, increment) = match motion {
-                Motion::Stay => (before, Pose2::IDENTITY),
-                Motion::Forward(u) => (motion_model.sample_forward(&before, &u, &mut rng), u),
-                Motion::Reverse(u) => (motion_model.sample_reverse(&before, &u, &mut rng), u),
+            let drawn = match motion {
+                Motion::Stay => before,
+                Motion::Forward(u) => motion_model.sample_forward(&before, &u, &mut rng),
+                Motion::Reverse(u) => motion_model.sample_reverse(&before, &u, &mut rng),
             };
-            let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&increment);
-            let prior = Prior { translation_std_m, rotation_std_rad };
             let masked = teammates.mask(&p.instances, instance, &drawn, scan);
             let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
             let Some(robot) = p.instances.get_mut(instance) else { return };
