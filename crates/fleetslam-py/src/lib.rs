@@ -19,6 +19,10 @@ use std::sync::Arc;
 mod team;
 mod sim;
 
+// Rust's allocations in this module only (see Cargo.toml); Python keeps its own.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
 create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
 

@@ -2,6 +2,9 @@
 //! `cargo run --release --example map_log -- LOG OUT.tum [CONFIG.toml]`.
 //! A developer's tool for tuning; users run `fleetslam map`.
 
+// The Python module's allocator (crates/fleetslam-py), so that this times what users get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use fleetslam::config::Config;
 use fleetslam::io::carmen::read_carmen;
 use fleetslam::slam::SingleRobotMapper;

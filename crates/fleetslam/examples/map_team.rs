@@ -3,6 +3,9 @@
 //! `cargo run --release --example map_team -- DIR [CONFIG.toml]`.
 //! A developer's tool for profiling; users run `fleetslam team`.
 
+// The Python module's allocator (crates/fleetslam-py), so that this times what users get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use fleetslam::config::Config;
 use fleetslam::io::carmen::read_carmen;
 use fleetslam::team::{TeamMapper, TeamRobotData, TeamSpec};
@@ -52,6 +55,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     secs.sort_by(|a, b| a.total_cmp(b));
     let p99 = secs.get((secs.len() as f64 * 0.99) as usize).copied().unwrap_or(0.0);
     let mem = mapper.grid_memory();
+    // FNV-1a over the best map's cells: equal runs give equal maps (a check that a
+    // speed change left the results alone).
+    let (cells, width, height, _) = map.to_dense();
+    let checksum = cells.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, c| (h ^ u64::from(c.to_bits())).wrapping_mul(0x100_0000_01b3));
+    eprintln!("best map {width} x {height} cells, checksum {checksum:016x}");
     eprintln!(
         "read {t_read:.1} s, mapping {t_map:.1} s (filter updates {filter_secs:.1} s: {} updates, mean {:.2} ms, p99 {:.2} ms), map drawn in {t_draw:.2} s ({} tiles); grid: {} unique tiles of {} refs, {} shared",
         secs.len(),

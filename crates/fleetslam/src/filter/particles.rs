@@ -249,7 +249,11 @@ pub fn mask_near(others: impl Iterator<Item = Pose2>, radius_m: f64, world_from_
         .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + radius_m)
         .map(|(x, y)| (x, y, radius_m))
         .collect();
-    if discs.is_empty() {
+    // Copy the scan only when a teammate is struck: a teammate within reach is
+    // common, one in the way of an end point is not (the scored points are a subset
+    // of the hits).
+    let struck = |&(x, y): &(f64, f64)| discs.iter().any(|&(cx, cy, r)| (x - cx).powi(2) + (y - cy).powi(2) <= r * r);
+    if !scan.hits_in_robot.iter().any(struck) {
         return None;
     }
     Some(scan.without_points_near(&discs))
@@ -341,6 +345,9 @@ mod tests {
         // Far away, or the updated instance itself: no copy, nothing dropped.
         let far = vec![at(0.0, 0.0), at(100.0, 0.0)];
         assert!(mates.mask(&far, 0, &far[0].pose, &scan).is_none());
+        // In reach but in the middle of the corridor, where no beam ends: no copy.
+        let clear = vec![at(0.0, 0.0), at(3.0, 0.0)];
+        assert!(mates.mask(&clear, 0, &clear[0].pose, &scan).is_none());
         assert!(Teammates { instances: vec![0], radius_m: 0.35 }.mask(&instances, 0, &instances[0].pose, &scan).is_none());
     }
 

@@ -241,6 +241,34 @@ impl TiledGrid {
         tile.set(col, row, v, self.occupied_above);
     }
 
+    /// Adds `delta` to each cell in turn, clamping to [-clamp, clamp]: the end points
+    /// of a scan, when the map update marks no free space. Equal to `add_beam(c, c,
+    /// delta, delta, clamp)` cell by cell, but it looks up (and un-shares) a tile once
+    /// per run of consecutive cells inside it; neighbouring beams mostly end in the
+    /// same tile. The cells must already be covered (`ensure_covers`); cells outside
+    /// are skipped.
+    pub fn add_points(&mut self, cells: impl IntoIterator<Item = Cell>, delta: f32, clamp: f32) {
+        let occupied_above = self.occupied_above;
+        let (x0, y0, w, h) = (self.tile_x0, self.tile_y0, self.tiles_w, self.tiles_h);
+        let slots = &mut self.slots;
+        let mut current: Option<(usize, &mut Tile)> = None;
+        for cell in cells {
+            let (sx, sy) = ((cell.0 >> TILE_BITS) - x0, (cell.1 >> TILE_BITS) - y0);
+            if sx < 0 || sy < 0 || sx >= w || sy >= h {
+                continue;
+            }
+            let index = (sy * w + sx) as usize;
+            if current.as_ref().map(|(i, _)| *i) != Some(index) {
+                current = None;
+                current = Some((index, Arc::make_mut(slots[index].get_or_insert_with(|| Arc::new(Tile::empty())))));
+            }
+            let Some((_, tile)) = current.as_mut() else { continue };
+            let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
+            let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
+            tile.set(col, row, v, occupied_above);
+        }
+    }
+
     /// Adds `free` to every cell from `from` (included) to `to` (excluded) along a
     /// Bresenham line, then `end` to `to`, clamping to [-clamp, clamp]: one beam of
     /// the map update. Equal to calling `add` cell by cell, but it looks up (and
@@ -478,6 +506,35 @@ mod tests {
                 assert_eq!(a.get((x, y)), b.get((x, y)), "cell ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn points_equal_cell_by_cell_adds_and_leave_a_copy_alone() {
+        let mut a = TiledGrid::new(0.05);
+        for i in 0..200 {
+            a.add((i * 7 % 90 - 45, i * 11 % 70 - 35), 1.0, 5.0);
+        }
+        let original = a.clone();
+        let before = original.to_dense();
+        let mut b = a.clone();
+        // Runs inside one tile, jumps between tiles, a cell twice, one outside.
+        let cells: Vec<Cell> = (0..120).map(|i| ((i * 3 % 40) - 20, (i / 7) - 8)).chain([(1, 1), (1, 1), (-44, 30), (500, 500)]).collect();
+        a.ensure_covers((-45, -35), (45, 35));
+        b.ensure_covers((-45, -35), (45, 35));
+        a.add_points(cells.iter().copied(), 0.85, 2.0);
+        for &c in &cells {
+            b.add_beam(c, c, 0.85, 0.85, 2.0);
+        }
+        for y in -40..40 {
+            for x in -50..50 {
+                assert_eq!(a.get((x, y)), b.get((x, y)), "cell ({x}, {y})");
+                assert_eq!(a.state((x, y)), b.state((x, y)), "cell ({x}, {y})");
+            }
+        }
+        assert_eq!(a.get((500, 500)), 0.0, "a cell outside the covered area is skipped");
+        assert_ne!(a.get((1, 1)), original.get((1, 1)));
+        // The copy taken before shares tiles with `a`; it must not see the writes.
+        assert_eq!(original.to_dense(), before);
     }
 
     proptest! {

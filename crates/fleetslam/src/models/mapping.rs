@@ -54,6 +54,12 @@ pub fn integrate_scan_within(grid: &mut TiledGrid, config: &GridConfig, world_fr
     }
     grid.ensure_covers(lo, hi);
     let (free, occupied, clamp) = (config.free_log_odds, config.occupied_log_odds, config.clamp_log_odds);
+    if free_m == 0.0 {
+        // End points alone: the same adds in the same order, a tile looked up per run.
+        grid.add_points(scan.hits_in_robot.iter().map(|p| beam(p).1), occupied, clamp);
+        grid.add_points(scan.clear_ends_in_robot.iter().map(|p| beam(p).1), free, clamp);
+        return;
+    }
     for (start, end) in scan.hits_in_robot.iter().map(beam) {
         grid.add_beam(start, end, free, occupied, clamp);
     }
