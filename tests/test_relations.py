@@ -76,6 +76,53 @@ def test_perturbed_relation_gives_known_error():
     assert result.rotation_mean_deg == pytest.approx(math.degrees(0.1) / 3)
 
 
+def test_errors_split_by_span_into_local_and_loop_closing():
+    stamps, poses = _trajectory()
+    stamps = stamps[0] + 5 * (stamps - stamps[0])  # 200 s of data
+    # Neighbours (under 5 s apart), a mid-range pair and two loop pairs.
+    pairs = [(k, k + 1) for k in range(0, 100, 10)] + [(0, 60), (5, 190), (190, 3)]
+    assert max(stamps[k + 1] - stamps[k] for k in range(0, 100, 10)) < 5
+    assert 5 < stamps[60] - stamps[0] < 100 and stamps[190] - stamps[5] > 100 and stamps[190] - stamps[3] > 100
+    relations = _relations_from(stamps, poses, pairs)
+    relations[-2:, 2] += [0.4, 0.2]  # the loop pairs are off by 0.4 and 0.2 m
+    relations[0, 3] += 0.1  # one local pair by 0.1 m
+    result = evaluate_relations(stamps, poses, relations)
+    local, middle, loop = result.by_span()
+    assert (local["from_secs"], local["to_secs"], local["relations"]) == (0.0, 5.0, 10)
+    assert (middle["relations"], loop["relations"], loop["to_secs"]) == (1, 2, None)
+    assert local["translation_mean_m"] == pytest.approx(0.01, abs=1e-9)
+    assert middle["translation_mean_m"] == pytest.approx(0.0, abs=1e-9)
+    assert loop["translation_mean_m"] == pytest.approx(0.3, abs=1e-9)
+    # The shares add up to the overall mean; a span given backwards (t2 < t1) counts by its length.
+    assert sum(r["share_of_mean_m"] for r in (local, middle, loop)) == pytest.approx(result.translation_mean_m)
+    assert [r["relations"] for r in result.by_span((1000.0,))] == [13, 0]
+    assert result.by_span((1000.0,))[1]["translation_mean_m"] is None
+    assert "2 relations, translational 0.300 m" in result.span_table()
+
+
+def test_eval_relations_by_span_on_the_command_line(tmp_path, capsys):
+    from fleetslam.cli import main
+
+    stamps, poses = _trajectory()
+    stamps = stamps[0] + 5 * (stamps - stamps[0])
+    relations = _relations_from(stamps, poses, [(0, 1), (2, 3), (5, 190)])
+    relations[2, 2] += 0.5
+    traj_path = write_tum(tmp_path / "traj.tum", stamps, poses)
+    relations_path = tmp_path / "x.relations"
+    with open(relations_path, "w") as f:
+        for t1, t2, x, y, yaw in relations:
+            f.write(f"{t1:.6f} {t2:.6f} {x:.6f} {y:.6f} 0 0 0 {yaw:.6f}\n")
+    assert main(["eval", "relations", str(traj_path), str(relations_path), "--by-span"]) == 0
+    text = capsys.readouterr().out
+    assert "t2 - t1 0-5 s: 2 relations" in text and "t2 - t1 >= 100 s: 1 relations, translational 0.500 m" in text
+    assert main(["eval", "relations", str(traj_path), str(relations_path), "--by-span", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["by_span"]
+    assert [r["relations"] for r in rows] == [2, 0, 1]
+    assert rows[1]["translation_mean_m"] is None
+    assert main(["eval", "relations", str(traj_path), str(relations_path), "--json"]) == 0
+    assert "by_span" not in json.loads(capsys.readouterr().out)
+
+
 def test_rotation_error_wraps_around_pi():
     stamps = np.array([1.0, 2.0])
     poses = np.array([[0, 0, 3.1], [0, 0, -3.1]])

@@ -208,9 +208,14 @@ def _cmd_eval_relations(args: argparse.Namespace) -> int:
     except OSError as e:
         return _os_error(e)
     if args.json:
-        print(json.dumps(result.to_dict(), indent=2))
+        out = result.to_dict()
+        if args.by_span:
+            out["by_span"] = result.by_span()
+        print(json.dumps(out, indent=2))
     else:
         print(result.summary())
+        if args.by_span and result.matched:
+            print(result.span_table())
     if result.matched == 0:
         return _error("no relation matched a pose of the trajectory (check the timestamps)")
     return 0
@@ -436,6 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("relations", type=Path, metavar="RELATIONS", help="relations file (t1 t2 x y z roll pitch yaw)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.add_argument("--tolerance", type=float, default=1e-3, metavar="SECS", help="largest stamp difference that matches (default 0.001)")
+    e.add_argument("--by-span", action="store_true",
+                   help="also split the translational error by t2 - t1: under 5 s (local accuracy), 5-100 s, 100 s and more (loop closing)")
     e.set_defaults(func=_cmd_eval_relations)
     e = esub.add_parser("team", help="a team run (fleetslam team) against the simulator's ground truth: ATE, RPE, coverage, map accuracy")
     e.add_argument("outdir", type=Path, metavar="OUTDIR", help="output folder of `fleetslam team` (eval.json and map_vs_truth.png are written into it)")

@@ -21,6 +21,9 @@ from ..io import FormatError, PathLike, number_rows
 from ..io.tum import read_tum
 
 RELATION_FIELDS = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
+#: Default bins of :meth:`RelationResult.by_span` (seconds between a relation's scans):
+#: under 5 s the scans overlap; from 100 s on the robot has come back (a loop).
+SPAN_EDGES_SECS = (5.0, 100.0)
 MAX_UNMATCHED_EXAMPLES = 10
 
 
@@ -45,6 +48,44 @@ class RelationResult:
     """``|translation(eps)|`` per matched relation, in file order."""
     rotation_errors_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """``|rotation(eps)|`` per matched relation, in file order."""
+    spans_secs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """``t2 - t1`` per matched relation, in file order."""
+
+    def by_span(self, edges_secs: Tuple[float, ...] = SPAN_EDGES_SECS) -> List[Dict[str, object]]:
+        """The translational error split by how far apart in time a relation's two
+        scans are (``|t2 - t1|``): below the first edge the scans overlap (local
+        accuracy); past the last the robot came back (loop closing). One row per
+        bin: ``from_secs``, ``to_secs`` (None: no bound), ``relations``,
+        ``translation_mean_m`` (None when empty) and ``share_of_mean_m``, the bin's
+        part of the overall mean (the rows' shares sum to it)."""
+        bounds = [0.0, *edges_secs, math.inf]
+        spans = np.abs(self.spans_secs)
+        errors = self.translation_errors_m
+        rows = []
+        for low, high in zip(bounds[:-1], bounds[1:]):
+            inside = (spans >= low) & (spans < high)
+            n = int(np.count_nonzero(inside))
+            rows.append({
+                "from_secs": float(low),
+                "to_secs": None if math.isinf(high) else float(high),
+                "relations": n,
+                "translation_mean_m": float(np.mean(errors[inside])) if n else None,
+                "share_of_mean_m": float(np.sum(errors[inside]) / len(errors)) if len(errors) else None,
+            })
+        return rows
+
+    def span_table(self, edges_secs: Tuple[float, ...] = SPAN_EDGES_SECS) -> str:
+        """:meth:`by_span` as lines of text."""
+        lines = []
+        for row in self.by_span(edges_secs):
+            to = "" if row["to_secs"] is None else f"{row['to_secs']:g}"
+            label = f"t2 - t1 {row['from_secs']:g}-{to} s" if to else f"t2 - t1 >= {row['from_secs']:g} s"
+            if row["relations"]:
+                lines.append(f"  {label}: {row['relations']} relations, translational {row['translation_mean_m']:.3f} m, "
+                             f"{row['share_of_mean_m']:.3f} m of the mean")
+            else:
+                lines.append(f"  {label}: no relations")
+        return "\n".join(lines)
 
     def to_dict(self) -> Dict[str, object]:
         """The scalar fields, JSON-ready (NaN becomes None)."""
@@ -183,6 +224,7 @@ def evaluate_relations(
         unmatched_stamps=examples,
         translation_errors_m=translation_errors_m,
         rotation_errors_deg=rotation_errors_deg,
+        spans_secs=relations[matched][:, 1] - relations[matched][:, 0],
     )
 
 
