@@ -28,6 +28,11 @@ pub struct Particle {
     pub log_weight: f64,
 }
 
+/// From this many particles on, a resampling copies and drops particles in parallel
+/// (with `[filter] parallel`). Measured: a 500-particle team 17% faster; Intel at 30
+/// particles 3% slower, so small filters stay serial.
+const PARALLEL_RESAMPLING_MIN: usize = 100;
+
 /// How an instance moved since its last update.
 #[derive(Clone, Copy, Debug)]
 pub enum Motion {
@@ -182,15 +187,33 @@ impl ParticleFilter {
             for &k in &parents {
                 children_left[k] += 1;
             }
-            let mut old: Vec<Option<Particle>> = std::mem::take(&mut self.particles).into_iter().map(Some).collect();
-            self.particles = parents
+            let takes: Vec<bool> = parents
                 .iter()
-                .filter_map(|&k| {
+                .map(|&k| {
                     children_left[k] -= 1;
-                    let child = if children_left[k] == 0 { old[k].take() } else { old[k].clone() };
-                    child.map(|c| Particle { log_weight: 0.0, ..c })
+                    children_left[k] == 0
                 })
                 .collect();
+            let mut old: Vec<Option<Particle>> = std::mem::take(&mut self.particles).into_iter().map(Some).collect();
+            // The copies first (in parallel: each is a slot table and its tile counts),
+            // then the takes; the unchosen particles are dropped in parallel too.
+            let parallel = self.parallel && old.len() >= PARALLEL_RESAMPLING_MIN;
+            let copy = |(&k, &take): (&usize, &bool)| if take { None } else { old[k].clone() };
+            let mut copies: Vec<Option<Particle>> = if parallel {
+                parents.par_iter().zip(&takes).map(copy).collect()
+            } else {
+                parents.iter().zip(&takes).map(copy).collect()
+            };
+            self.particles = parents
+                .iter()
+                .zip(&takes)
+                .zip(copies.iter_mut())
+                .filter_map(|((&k, &take), copy)| if take { old[k].take() } else { copy.take() })
+                .map(|c| Particle { log_weight: 0.0, ..c })
+                .collect();
+            if parallel {
+                old.into_par_iter().for_each(drop);
+            }
             self.stats.resamples += 1;
         } else {
             for (p, w) in self.particles.iter_mut().zip(&weights) {
@@ -285,9 +308,10 @@ mod tests {
         PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, std::f64::consts::PI / 180.0, 81.9, &Pose2::IDENTITY, &cfg.sensor)
     }
 
-    fn run(parallel: bool) -> Vec<(Pose2, f64)> {
+    /// Every particle's pose, weight, path and map after 30 updates, as text.
+    fn run(parallel: bool, particles: usize) -> Vec<String> {
         let mut cfg = Config::default();
-        cfg.filter.particles = 40;
+        cfg.filter.particles = particles;
         cfg.filter.parallel = parallel;
         cfg.filter.seed = 11;
         let mut f = ParticleFilter::new(&cfg);
@@ -295,15 +319,21 @@ mod tests {
         let scan = corridor_scan(&cfg);
         f.update(0, Motion::Stay, &scan, 0);
         for t in 1..30 {
-            f.update(0, Motion::Forward(Pose2::new(0.0, 0.0, 0.0)), &scan, t);
+            f.update(0, Motion::Forward(Pose2::new(0.05, 0.0, 0.0)), &scan, t);
         }
-        f.particles.iter().map(|p| (p.instances[0].pose, p.log_weight)).collect()
+        assert!(f.stats.resamples > 0, "the run must resample to test it");
+        f.particles
+            .iter()
+            .map(|p| format!("{:?} {} {:?} {:?}", p.instances[0].pose, p.log_weight, PathNode::path(&p.instances[0].path), p.map.to_dense()))
+            .collect()
     }
 
     #[test]
     fn parallel_and_serial_runs_are_identical() {
-        assert_eq!(run(true).iter().map(|x| format!("{x:?}")).collect::<Vec<_>>(),
-                   run(false).iter().map(|x| format!("{x:?}")).collect::<Vec<_>>());
+        // Below and above PARALLEL_RESAMPLING_MIN: serial and parallel resampling.
+        for particles in [40, PARALLEL_RESAMPLING_MIN + 20] {
+            assert!(run(true, particles) == run(false, particles), "{particles} particles");
+        }
     }
 
     #[test]

@@ -259,7 +259,6 @@ impl TiledGrid {
             }
             let index = (sy * w + sx) as usize;
             if current.as_ref().map(|(i, _)| *i) != Some(index) {
-                current = None;
                 current = Some((index, Arc::make_mut(slots[index].get_or_insert_with(|| Arc::new(Tile::empty())))));
             }
             let Some((_, tile)) = current.as_mut() else { continue };
