@@ -317,6 +317,28 @@ def test_fig8_virtual_mode_joins_robot2_through_robot1s_acausal_instance(fig8: P
     assert ev["map"]["occupied_recall_observed"] >= FIG8_MAP_BOUND["virtual"][1], ev["map"]
 
 
+REFINED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "refined.toml"
+
+
+def test_fig8_virtual_mode_with_the_refinement_keeps_the_backward_paths_whole(fig8: Path, tmp_path: Path) -> None:
+    """`configs/refined.toml` on the Fig. 8 team: only causal instances climb. Climbing
+    the acausal ones pulled them towards what their later scans had mapped, so the
+    backward paths came out 2% short and the ATE 0.12-0.18 m at this seed; with causal
+    climbs only it is 0.015-0.034 m (README, Refinement)."""
+    out = tmp_path / "out"
+    r = run_cli("team", str(fig8), "-o", str(out), "--particles", str(PARTICLES), "--seed", str(TEAM_SEED),
+                "--mode", "virtual", "--config", str(REFINED_CONFIG), "-q")
+    assert r.returncode == 0, r.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["refine"] == {**run["config"]["refine"], "enabled": True, "acausal": False}
+    # The causal updates climbed, the acausal ones did not.
+    assert 0 < run["filter"]["refined_updates"] < run["filter"]["updates"], run["filter"]
+    ev = evaluate_team(out, fig8, write_outputs=False)
+    for name in ["robot0", "robot1", "robot2"]:
+        assert ev.robots[name].coverage == 1.0 and ev.robots[name].ate_rmse_m < 0.07, (name, ev.robots[name].ate_rmse_m)
+    check_map(ev, (0.9, 0.7), "fig8, virtual, refined")
+
+
 def test_fig8_join_mode_never_joins_robot2(fig8: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     run = run_team(fig8, out, "join")

@@ -192,6 +192,7 @@ def run_map(
             "scans_read": stats["scans_read"],
             "scans_used": stats["scans_used"],
             "resamples": stats["resamples"],
+            "refined_updates": stats["refined_updates"],
         },
         "timings": run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
         "grid": stats["grid"],

@@ -335,6 +335,7 @@ def run_team(
             "scans_in_map": sum(r["scans_in_map"] for r in reports),
             "scans_used": stats["updates"],
             "resamples": stats["resamples"],
+            "refined_updates": stats["refined_updates"],
         },
         "warnings": mapper.warnings,
         "timings": {
@@ -342,7 +343,7 @@ def run_team(
             "backlog_max": int(backlog.max()) if len(backlog) else 0,
             "update_ms_by_backlog": update_ms_by_backlog(update_secs, backlog),
         },
-        "filter": {k: stats[k] for k in ("updates", "resamples", "effective_sample_size", "particles")},
+        "filter": {k: stats[k] for k in ("updates", "resamples", "refined_updates", "effective_sample_size", "particles")},
         "grid": stats["grid"],
         "lodometry": stats.get("lodometry"),
         "peak_rss_bytes": peak_rss_bytes(),

@@ -318,6 +318,7 @@ impl PyMapper {
         d.set_item("scans_read", s.scans_read)?;
         d.set_item("scans_used", s.scans_used)?;
         d.set_item("resamples", s.resamples)?;
+        d.set_item("refined_updates", s.refined_updates)?;
         d.set_item("effective_sample_size", self.inner.filter().stats.last_effective_sample_size)?;
         d.set_item("update_secs", PyArray1::from_vec_bound(py, s.update_secs))?;
         d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;

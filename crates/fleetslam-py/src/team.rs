@@ -241,6 +241,7 @@ impl PyTeamMapper {
         let f = &self.inner.filter().stats;
         d.set_item("updates", f.updates)?;
         d.set_item("resamples", f.resamples)?;
+        d.set_item("refined_updates", f.refined_updates)?;
         d.set_item("effective_sample_size", f.last_effective_sample_size)?;
         d.set_item("particles", self.inner.filter().particles.len())?;
         d.set_item("grid", grid_memory_dict(py, &self.inner.grid_memory())?)?;

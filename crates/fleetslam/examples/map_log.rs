@@ -41,8 +41,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let p99 = u.get((u.len() as f64 * 0.99) as usize).copied().unwrap_or(0.0);
     let mem = mapper.grid_memory();
     eprintln!(
-        "parse {:.2}s, total {:.1}s, scans {} used {}, resamples {}, update mean {:.2} ms p99 {:.2} ms, tiles {} unique / {} refs",
-        t_parse, wall, stats.scans_read, stats.scans_used, stats.resamples, mean * 1e3, p99 * 1e3, mem.unique_tiles, mem.tile_refs
+        "parse {:.2}s, total {:.1}s, scans {} used {}, resamples {}, refined {}, update mean {:.2} ms p99 {:.2} ms, tiles {} unique / {} refs",
+        t_parse, wall, stats.scans_read, stats.scans_used, stats.resamples, stats.refined_updates, mean * 1e3, p99 * 1e3, mem.unique_tiles, mem.tile_refs
     );
     Ok(())
 }

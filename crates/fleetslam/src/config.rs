@@ -385,8 +385,8 @@ impl Default for SensorConfig {
 /// own map, held near the drawn pose by the action model's density (see
 /// `models/refine.rs`). Off by default (the paper's filter). On Intel it removes the
 /// bent early loops that 2 seeds of 6 give (all 6 within 0.026-0.038 m), but it made
-/// ACES (0.088 against 0.075 m over 6 seeds) and the simulated teams worse and costs
-/// about twice the filter's time: `configs/refined.toml` turns it on.
+/// ACES worse (0.088 against 0.075 m over 6 seeds) and costs four times the filter's
+/// time: `configs/refined.toml` turns it on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
@@ -401,11 +401,18 @@ pub struct RefineConfig {
     /// log S + prior_scale · log A, so it cannot slide far from the drawn pose where
     /// the map does not pin it (along a corridor). 0: S alone.
     pub prior_scale: f64,
+    /// Whether acausal instances climb too. Off: an acausal instance drives backwards
+    /// with its laser facing the way the robot went, so each of its scans reaches
+    /// past the edge of what its later scans mapped, and the climb pulls it towards
+    /// the mapped side. Measured on Fig. 8's team (seeds 1-3, virtual mode): with
+    /// acausal climbs the backward paths came out 2% short and the ATE 0.09-0.18 m;
+    /// without, 0.013-0.058 m (no refinement: 0.031-0.084 m).
+    pub acausal: bool,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { enabled: false, linear_step_m: 0.02, angular_step_rad: 0.01, halvings: 1, max_evaluations: 20, prior_scale: 0.1 }
+        RefineConfig { enabled: false, linear_step_m: 0.02, angular_step_rad: 0.01, halvings: 1, max_evaluations: 20, prior_scale: 0.1, acausal: false }
     }
 }
 

@@ -82,6 +82,8 @@ pub struct MapperStats {
     pub scans_read: usize,
     pub scans_used: usize,
     pub resamples: u64,
+    /// Updates whose particles climbed (the refinement).
+    pub refined_updates: u64,
     pub update_secs: Vec<f64>,
 }
 
@@ -231,6 +233,7 @@ impl SingleRobotMapper {
             scans_read: self.next,
             scans_used: self.update_secs.len(),
             resamples: self.filter.stats.resamples,
+            refined_updates: self.filter.stats.refined_updates,
             update_secs: self.update_secs.clone(),
         }
     }

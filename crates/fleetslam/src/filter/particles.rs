@@ -50,6 +50,8 @@ pub struct FilterStats {
     pub updates: u64,
     pub resamples: u64,
     pub last_effective_sample_size: f64,
+    /// Updates whose particles climbed (`[refine]`).
+    pub refined_updates: u64,
 }
 
 pub struct ParticleFilter {
@@ -130,8 +132,15 @@ impl ParticleFilter {
         let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&increment);
         let prior = Prior { translation_std_m, rotation_std_rad };
 
-        // Predict (A or Ā, then the scan-matching refinement) and weigh (S against
-        // the particle's own map, before M sees the scan).
+        // Predict (A or Ā, then the scan-matching refinement where it is on) and
+        // weigh (S against the particle's own map, before M sees the scan). Acausal
+        // instances climb only with `[refine] acausal`: see `RefineConfig::acausal`.
+        let climbs = refine.enabled && (refine.acausal || !matches!(motion, Motion::Reverse(_)));
+        let no_climb = RefineConfig { enabled: false, ..refine.clone() };
+        let refine = if climbs { refine } else { &no_climb };
+        if climbs {
+            self.stats.refined_updates += 1;
+        }
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
@@ -379,6 +388,35 @@ mod tests {
         let clear = vec![at(0.0, 0.0), at(3.0, 0.0)];
         assert!(mates.mask(&clear, 0, &clear[0].pose, &scan).is_none());
         assert!(Teammates { instances: vec![0], radius_m: 0.35 }.mask(&instances, 0, &instances[0].pose, &scan).is_none());
+    }
+
+    #[test]
+    fn acausal_instances_climb_only_when_asked() {
+        // A map of the corridor, then one update of a second instance driving back
+        // (Motion::Reverse), with the refinement on: its poses are the drawn ones
+        // unless `[refine] acausal`; the causal instance climbs either way.
+        let poses_after = |refine: bool, acausal: bool, motion: Motion| {
+            let mut cfg = Config::default();
+            cfg.filter.particles = 8;
+            cfg.refine.enabled = refine;
+            cfg.refine.acausal = acausal;
+            let mut f = ParticleFilter::new(&cfg);
+            let scan = corridor_scan(&cfg);
+            f.add_instance(|_, _| Pose2::IDENTITY);
+            f.update(0, Motion::Stay, &scan, 0);
+            f.add_instance(|_, _| Pose2::new(0.03, 0.04, 0.02));
+            f.update(1, motion, &scan, 1);
+            (f.particles.iter().map(|p| p.instances[1].pose).collect::<Vec<_>>(), f.stats.refined_updates)
+        };
+        let back = Motion::Reverse(Pose2::new(0.1, 0.0, 0.0));
+        let (drawn, refined) = poses_after(false, false, back);
+        assert_eq!(refined, 0);
+        assert_eq!(poses_after(true, false, back), (drawn.clone(), 1), "only the first instance's update climbs");
+        let (climbed, refined) = poses_after(true, true, back);
+        assert_eq!(refined, 2, "both updates climb");
+        assert!(climbed != drawn);
+        let ahead = Motion::Forward(Pose2::new(0.1, 0.0, 0.0));
+        assert!(poses_after(true, false, ahead).0 != poses_after(false, false, ahead).0);
     }
 
     #[test]
