@@ -113,15 +113,13 @@ pub fn correlative_search(
             if ix < n || iy < n || ix + n >= w || iy + n >= h {
                 continue;
             }
-            for dy in 0..side {
-                let start = ((iy - n + dy as i64) * w + ix - n) as usize;
-                let (Some(row), Some(acc_row)) = (scores.get(start..start + side), acc.get_mut(dy * side..(dy + 1) * side))
-                else {
-                    continue;
-                };
-                for (a, &v) in acc_row.iter_mut().zip(row) {
-                    *a += v;
-                }
+            let corner = ((iy - n) * w + ix - n) as usize;
+            match side {
+                // The default window (0.3 m at 0.05 m): a fixed size the compiler unrolls.
+                13 => add_window::<13>(&mut acc, scores, corner, w as usize),
+                // `no_odometry_window_m` (0.4 m).
+                17 => add_window::<17>(&mut acc, scores, corner, w as usize),
+                _ => add_window_any(&mut acc, scores, corner, w as usize, side),
             }
         }
         let prior_r = (-dtheta * dtheta * half_inv_r2).exp();
@@ -137,6 +135,34 @@ pub fn correlative_search(
         }
     }
     (best.1, best.2, best.3)
+}
+
+/// Adds the side x side window of `scores` whose first cell is `corner` (rows `w`
+/// apart) onto `acc`, row by row.
+#[inline]
+fn add_window<const SIDE: usize>(acc: &mut [f32], scores: &[f32], corner: usize, w: usize) {
+    for (dy, acc_row) in acc.chunks_exact_mut(SIDE).enumerate() {
+        let start = corner + dy * w;
+        let (Some(row), Ok(acc_row)) = (scores.get(start..start + SIDE), <&mut [f32; SIDE]>::try_from(acc_row)) else {
+            continue;
+        };
+        let row: &[f32; SIDE] = row.try_into().expect("a row of SIDE cells");
+        for i in 0..SIDE {
+            acc_row[i] += row[i];
+        }
+    }
+}
+
+fn add_window_any(acc: &mut [f32], scores: &[f32], corner: usize, w: usize, side: usize) {
+    for (dy, acc_row) in acc.chunks_exact_mut(side).enumerate() {
+        let start = corner + dy * w;
+        let Some(row) = scores.get(start..start + side) else {
+            continue;
+        };
+        for (a, &v) in acc_row.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
 }
 
 /// Gauss-Newton (iteratively reweighted, Huber) on point-to-line residuals against
@@ -268,6 +294,27 @@ fn solve3(a: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fixed_size_windows_add_what_the_general_one_does() {
+        // A 40 x 30 field of varied scores; windows of 13 and 17 at a few corners.
+        let (w, h) = (40usize, 30usize);
+        assert!(10 * w + 20 + 16 * w + 16 < w * h);
+        let scores: Vec<f32> = (0..w * h).map(|k| ((k * 7919 % 1000) as f32) * 1e-3).collect();
+        for corner in [0, 3 * w + 5, 10 * w + 20] {
+            let mut a = vec![0.5f32; 13 * 13];
+            let mut b = a.clone();
+            add_window::<13>(&mut a, &scores, corner, w);
+            add_window_any(&mut b, &scores, corner, w, 13);
+            assert_eq!(a, b);
+            assert!((a[13 + 2] - (0.5 + scores[corner + w + 2])).abs() == 0.0);
+            let mut a = vec![0.0f32; 17 * 17];
+            let mut b = a.clone();
+            add_window::<17>(&mut a, &scores, corner, w);
+            add_window_any(&mut b, &scores, corner, w, 17);
+            assert_eq!(a, b);
+        }
+    }
 
     #[test]
     fn solve3_solves() {
