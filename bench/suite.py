@@ -12,6 +12,7 @@ Cases (the names are stable, scripts and JSON files refer to them):
 |---|---|
 | intel-30, intel-100, intel-500 | `fleetslam map intel.clf.gz --particles N` (the SLAM benchmark's relation error too) |
 | team4-1h-100, team4-1h-500 | `fleetslam team` on a simulated 4-robot team of 3600 s (`fleetslam simulate --robots 4 --duration 3600 --seed 1`, simulated once into OUTDIR/data/) |
+| paper-team4-1h-500 | the paper's own workload: a 4-robot team of 3600 s whose robots go at most 0.20 m/s (the paper's top speed; `[robot] max_speed_mps = 0.2`, simulated once), mapped with `configs/paper.toml` (0.10 m cells, end points only, as the paper) and 500 particles; `--config` does not apply to it |
 | frontend | the front end alone on Intel: `fleetslam lodo intel.clf.gz` (ms per scan) |
 
 The Intel cases need ../shared/datasets beside the checkout; without it they are
@@ -73,6 +74,8 @@ SCHEMA = 1
 TEAM_ROBOTS = 4
 TEAM_SEED = 1
 TEAM_SECS = 3600.0
+#: The top speed of the paper's robots (section IV-B), for the paper-team case.
+PAPER_MAX_SPEED_MPS = 0.2
 QUICK_TEAM_SECS = 120.0
 QUICK_LOG_SECS = 300.0
 #: Seconds between SIGINT and SIGKILL for a case past its timeout.
@@ -84,10 +87,13 @@ class Case:
     name: str
     #: The fleetslam command: "map", "team" or "lodo".
     command: str
-    #: "intel" (the CARMEN log) or "team4-1h" (the simulated team).
+    #: "intel" (the CARMEN log), "team4-1h" (the simulated team) or "paper-team4-1h"
+    #: (the same team at the paper's top speed).
     data: str
     particles: Optional[int]
     what: str
+    #: A config of the case's own, which the suite's --config does not replace.
+    config: Optional[Path] = None
 
 
 CASES: List[Case] = [
@@ -96,6 +102,9 @@ CASES: List[Case] = [
     Case("intel-500", "map", "intel", 500, "Intel, single robot, 500 particles"),
     Case("team4-1h-100", "team", "team4-1h", 100, "simulated 4-robot team, 3600 s, 100 particles"),
     Case("team4-1h-500", "team", "team4-1h", 500, "simulated 4-robot team, 3600 s, 500 particles (the paper's workload)"),
+    Case("paper-team4-1h-500", "team", "paper-team4-1h", 500,
+         "the paper's workload: 4 robots at up to 0.20 m/s, 3600 s, 0.10 m end-point maps, 500 particles",
+         REPO / "configs" / "paper.toml"),
     Case("frontend", "lodo", "intel", None, "the front end alone (lodometry) on Intel"),
 ]
 CASE_NAMES = [c.name for c in CASES]
@@ -159,14 +168,20 @@ def truncate_log(src: Path, dst: Path, secs: float) -> Path:
     return dst
 
 
-def simulate_team(folder: Path, secs: float) -> Path:
-    """The simulated team (`fleetslam simulate`), once: an existing folder is reused."""
+def simulate_team(folder: Path, secs: float, max_speed_mps: Optional[float] = None) -> Path:
+    """The simulated team (`fleetslam simulate`), once: an existing folder is reused.
+    `max_speed_mps` sets the robots' top speed (`[robot] max_speed_mps`)."""
     if (folder / "team.toml").exists():
         return folder
     tmp = folder.with_name(folder.name + ".part")
     shutil.rmtree(tmp, ignore_errors=True)
     cmd = [sys.executable, "-m", "fleetslam", "simulate", "-o", str(tmp), "--robots", str(TEAM_ROBOTS),
            "--duration", f"{secs:g}", "--seed", str(TEAM_SEED), "-q"]
+    if max_speed_mps is not None:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        sim_config = folder.with_name(folder.name + ".sim.toml")
+        sim_config.write_text(f"[robot]\nmax_speed_mps = {max_speed_mps}\n", encoding="utf-8")
+        cmd += ["--config", str(sim_config)]
     subprocess.run(cmd, check=True)
     shutil.rmtree(folder, ignore_errors=True)
     tmp.replace(folder)
@@ -181,6 +196,9 @@ def case_input(case: Case, data_dir: Path, quick: bool) -> Tuple[Optional[Path],
             return None, f"skipped: {log} is absent (the Intel cases need ../shared/datasets beside the checkout)"
         return (truncate_log(log, data_dir / f"intel-first{QUICK_LOG_SECS:g}s.clf", QUICK_LOG_SECS) if quick else log), None
     secs = QUICK_TEAM_SECS if quick else TEAM_SECS
+    if case.data == "paper-team4-1h":
+        folder = data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{TEAM_SEED}-{PAPER_MAX_SPEED_MPS:g}mps"
+        return simulate_team(folder, secs, PAPER_MAX_SPEED_MPS), None
     return simulate_team(data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{TEAM_SEED}", secs), None
 
 
@@ -270,6 +288,7 @@ def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs
         cmd += ["--particles", str(n)]
         if seed is not None:
             cmd += ["--seed", str(seed)]
+        config = case.config or config
         if config is not None:
             cmd += ["--config", os.fspath(config)]
     result.update(input=os.fspath(data), outdir=os.fspath(run_dir), argv=cmd[1:])

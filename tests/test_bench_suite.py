@@ -14,6 +14,11 @@ from pathlib import Path
 
 import pytest
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
 from conftest import DATASETS
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -95,6 +100,23 @@ def test_table_has_a_row_per_case(quick_run):
     assert any(line.startswith(f"| {TEAM_CASE} | ok | 5 |") for line in lines)
     assert any(line.startswith("| frontend | ") for line in lines)
     assert "| case | backlog (scans) | updates | mean ms | p99 ms | max ms |" in lines
+
+
+def test_the_paper_case_simulates_slow_robots_and_maps_with_the_papers_config(tmp_path):
+    # The suite's --config goes to the other cases; the paper case keeps its own.
+    other = tmp_path / "other.toml"
+    other.write_text("[grid]\nresolution_m = 0.05\n")
+    r = run_script("suite.py", "--quick", "--cases", "paper-team4-1h-500", "--particles", "5", "--config", str(other),
+                   "-o", str(tmp_path / "out"), "--json", str(tmp_path / "p.json"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    case = json.loads((tmp_path / "p.json").read_text())["cases"][0]
+    assert case["status"] == "ok" and case["particles"] == 5
+    assert case["argv"][case["argv"].index("--config") + 1] == str(suite.REPO / "configs" / "paper.toml")
+    run = json.loads((tmp_path / "out" / "paper-team4-1h-500" / "run.json").read_text())
+    assert run["config"]["grid"]["resolution_m"] == 0.1 and run["config"]["grid"]["particle_free_m"] == 0.0
+    sim = tomllib.loads(Path(case["input"], "sim.toml").read_text())
+    assert sim["robot"]["max_speed_mps"] == suite.PAPER_MAX_SPEED_MPS == 0.2
+    assert case["metrics"]["data_secs"] == pytest.approx(suite.QUICK_TEAM_SECS, abs=1.0)
 
 
 def test_a_case_past_its_timeout_is_reported(quick_run, tmp_path):
