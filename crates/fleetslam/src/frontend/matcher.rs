@@ -143,10 +143,10 @@ pub fn correlative_search(
 fn add_window<const SIDE: usize>(acc: &mut [f32], scores: &[f32], corner: usize, w: usize) {
     for (dy, acc_row) in acc.chunks_exact_mut(SIDE).enumerate() {
         let start = corner + dy * w;
-        let (Some(row), Ok(acc_row)) = (scores.get(start..start + SIDE), <&mut [f32; SIDE]>::try_from(acc_row)) else {
+        let row = scores.get(start..start + SIDE).and_then(|r| <&[f32; SIDE]>::try_from(r).ok());
+        let (Some(row), Ok(acc_row)) = (row, <&mut [f32; SIDE]>::try_from(acc_row)) else {
             continue;
         };
-        let row: &[f32; SIDE] = row.try_into().expect("a row of SIDE cells");
         for i in 0..SIDE {
             acc_row[i] += row[i];
         }
