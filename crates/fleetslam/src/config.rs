@@ -385,8 +385,8 @@ impl Default for SensorConfig {
 /// own map, held near the drawn pose by the action model's density (see
 /// `models/refine.rs`). Off by default (the paper's filter). On Intel it removes the
 /// bent early loops that 2 seeds of 6 give (all 6 within 0.026-0.038 m), but it made
-/// ACES worse (0.088 against 0.075 m over 6 seeds) and costs four times the filter's
-/// time: `configs/refined.toml` turns it on.
+/// ACES worse (0.088 against 0.075 m over 6 seeds) and Intel takes 1.7 times as
+/// long (16.9 against 9.7 s): `configs/refined.toml` turns it on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {

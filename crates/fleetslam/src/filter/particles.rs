@@ -141,6 +141,11 @@ impl ParticleFilter {
         if climbs {
             self.stats.refined_updates += 1;
         }
+        //
+        // Then the map update M and the path, in the same pass: the particle's tiles
+        // are still in cache from S. (Resampling afterwards copies the updated maps
+        // and paths: each child gets what updating it after the copy would give.)
+        let grid = &self.grid;
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
@@ -151,22 +156,15 @@ impl ParticleFilter {
             };
             let masked = teammates.mask(&p.instances, instance, &drawn, scan);
             let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
+            p.log_weight += log_likelihood;
+            let masked = if pose == drawn { masked } else { teammates.mask(&p.instances, instance, &pose, scan) };
+            integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
             let Some(robot) = p.instances.get_mut(instance) else { return };
             robot.pose = pose;
-            p.log_weight += log_likelihood;
+            robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
         });
 
         self.resample_if_degenerate(step);
-
-        // Map update M and the path.
-        let grid = &self.grid;
-        for_each_particle(&mut self.particles, self.parallel, |_, p| {
-            let Some(robot) = p.instances.get_mut(instance) else { return };
-            let pose = robot.pose;
-            robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
-            let masked = teammates.mask(&p.instances, instance, &pose, scan);
-            integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
-        });
     }
 
     /// Adds `log_likelihood(particle)` to every particle's log weight (a measurement

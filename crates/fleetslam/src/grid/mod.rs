@@ -169,6 +169,24 @@ impl TiledGrid {
         Some((sy * self.tiles_w + sx) as usize)
     }
 
+    /// Asks the CPU to start loading the bit masks of the tile holding `cell`, or
+    /// with `row_of_cells` that cell's row of log-odds: a particle's tiles are
+    /// mostly not in cache, and loads asked for together overlap where reading the
+    /// cells one by one waits on each in turn. A hint: no effect on results.
+    #[inline]
+    pub fn prefetch(&self, cell: Cell, row_of_cells: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(tile) = self.slot_index(cell.0 >> TILE_BITS, cell.1 >> TILE_BITS).and_then(|i| self.slots[i].as_deref()) {
+            if row_of_cells {
+                safe_arch::prefetch_t0(&tile.cells[((cell.1 & TILE_MASK) as usize) << TILE_BITS]);
+            } else {
+                safe_arch::prefetch_t0(tile);
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (cell, row_of_cells);
+    }
+
     /// Log-odds of a cell; 0.0 for cells never observed.
     #[inline]
     pub fn get(&self, cell: Cell) -> f32 {
@@ -179,18 +197,25 @@ impl TiledGrid {
         }
     }
 
-    /// Makes sure the slot rectangle covers the cells from `min` to `max` (inclusive).
-    pub fn ensure_covers(&mut self, min: Cell, max: Cell) {
+    /// Whether the slot rectangle covers the cells from `min` to `max` (inclusive).
+    #[inline]
+    pub fn covers(&self, min: Cell, max: Cell) -> bool {
         let (tx_min, ty_min) = (min.0 >> TILE_BITS, min.1 >> TILE_BITS);
         let (tx_max, ty_max) = (max.0 >> TILE_BITS, max.1 >> TILE_BITS);
-        if self.tiles_w > 0
+        self.tiles_w > 0
             && tx_min >= self.tile_x0
             && ty_min >= self.tile_y0
             && tx_max < self.tile_x0 + self.tiles_w
             && ty_max < self.tile_y0 + self.tiles_h
-        {
+    }
+
+    /// Makes sure the slot rectangle covers the cells from `min` to `max` (inclusive).
+    pub fn ensure_covers(&mut self, min: Cell, max: Cell) {
+        if self.covers(min, max) {
             return;
         }
+        let (tx_min, ty_min) = (min.0 >> TILE_BITS, min.1 >> TILE_BITS);
+        let (tx_max, ty_max) = (max.0 >> TILE_BITS, max.1 >> TILE_BITS);
         let (nx0, ny0, nx1, ny1) = if self.tiles_w == 0 {
             (tx_min - GROW_MARGIN_TILES, ty_min - GROW_MARGIN_TILES, tx_max + GROW_MARGIN_TILES, ty_max + GROW_MARGIN_TILES)
         } else {
@@ -248,11 +273,32 @@ impl TiledGrid {
     /// same tile. The cells must already be covered (`ensure_covers`); cells outside
     /// are skipped.
     pub fn add_points(&mut self, cells: impl IntoIterator<Item = Cell>, delta: f32, clamp: f32) {
+        // A chunk of cells at a time: their rows are asked for first (`prefetch`).
+        const CHUNK: usize = 32;
+        let mut cells = cells.into_iter();
+        let mut chunk = [(0, 0); CHUNK];
+        loop {
+            let mut n = 0;
+            for (slot, cell) in chunk.iter_mut().zip(cells.by_ref()) {
+                *slot = cell;
+                n += 1;
+            }
+            for &cell in &chunk[..n] {
+                self.prefetch(cell, true);
+            }
+            self.add_points_in_order(&chunk[..n], delta, clamp);
+            if n < CHUNK {
+                return;
+            }
+        }
+    }
+
+    fn add_points_in_order(&mut self, cells: &[Cell], delta: f32, clamp: f32) {
         let occupied_above = self.occupied_above;
         let (x0, y0, w, h) = (self.tile_x0, self.tile_y0, self.tiles_w, self.tiles_h);
         let slots = &mut self.slots;
         let mut current: Option<(usize, &mut Tile)> = None;
-        for cell in cells {
+        for &cell in cells {
             let (sx, sy) = ((cell.0 >> TILE_BITS) - x0, (cell.1 >> TILE_BITS) - y0);
             if sx < 0 || sy < 0 || sx >= w || sy >= h {
                 continue;

@@ -45,14 +45,20 @@ pub fn integrate_scan_within(grid: &mut TiledGrid, config: &GridConfig, world_fr
         };
         (start, end)
     };
-    // Grow once for the whole scan, not cell by cell (the beams are computed twice
-    // rather than stored: cheaper than an allocation per particle).
-    let (mut lo, mut hi) = (origin, origin);
-    for (a, b) in scan.hits_in_robot.iter().chain(&scan.clear_ends_in_robot).map(beam) {
-        lo = (lo.0.min(a.0).min(b.0), lo.1.min(a.1).min(b.1));
-        hi = (hi.0.max(a.0).max(b.0), hi.1.max(a.1).max(b.1));
+    // Grow once for the whole scan, not cell by cell. Every beam lies within the
+    // scan's reach of the robot's centre: when the grid covers that square, as it
+    // mostly does, there is nothing to grow; else the beams are computed twice
+    // rather than stored (cheaper than an allocation per particle).
+    let reach = scan.reach_m.max(scan.origin_in_robot.0.hypot(scan.origin_in_robot.1)) + res;
+    let (rx, ry) = (world_from_robot.x, world_from_robot.y);
+    if !grid.covers(cell_of(rx - reach, ry - reach), cell_of(rx + reach, ry + reach)) {
+        let (mut lo, mut hi) = (origin, origin);
+        for (a, b) in scan.hits_in_robot.iter().chain(&scan.clear_ends_in_robot).map(beam) {
+            lo = (lo.0.min(a.0).min(b.0), lo.1.min(a.1).min(b.1));
+            hi = (hi.0.max(a.0).max(b.0), hi.1.max(a.1).max(b.1));
+        }
+        grid.ensure_covers(lo, hi);
     }
-    grid.ensure_covers(lo, hi);
     let (free, occupied, clamp) = (config.free_log_odds, config.occupied_log_odds, config.clamp_log_odds);
     if free_m == 0.0 {
         // End points alone: the same adds in the same order, a tile looked up per run.

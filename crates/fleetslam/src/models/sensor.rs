@@ -40,6 +40,16 @@ impl SensorModel {
     /// Log-likelihood of one end point at world position (x, y).
     #[inline]
     pub fn point_log_likelihood(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> f64 {
+        match self.point_term(grid, x_m, y_m) {
+            Term::Hit(likelihood) => likelihood.ln(),
+            Term::Random => self.log_random,
+            Term::Unknown => self.log_unknown,
+        }
+    }
+
+    /// What one end point at world position (x, y) scores.
+    #[inline]
+    fn point_term(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> Term {
         let (cx, cy) = grid.cell_of(x_m, y_m);
         let res = grid.resolution_m();
         // The tiles' occupied bits hold when the grid uses this model's threshold.
@@ -74,27 +84,49 @@ impl SensorModel {
             }
         }
         if best_d2.is_finite() {
-            (self.hit_weight * (-best_d2 * self.inv_two_sigma2).exp() + (1.0 - self.hit_weight)).ln()
+            Term::Hit(self.hit_weight * (-best_d2 * self.inv_two_sigma2).exp() + (1.0 - self.hit_weight))
         } else if any_known {
-            self.log_random
+            Term::Random
         } else {
-            self.log_unknown
+            Term::Unknown
         }
     }
 
     /// log S(z | x, m), tempered by `likelihood_scale`.
     pub fn log_likelihood(&self, grid: &TiledGrid, world_from_robot: &Pose2, scan: &PreparedScan) -> f64 {
         let to_world = world_from_robot.transform();
-        let total: f64 = scan
-            .scored_in_robot
-            .iter()
-            .map(|&(px, py)| {
-                let (x, y) = to_world.apply(px, py);
-                self.point_log_likelihood(grid, x, y)
-            })
-            .sum();
-        self.scale * total
+        // The hits' likelihoods are multiplied, a chunk at a time, and their
+        // logarithm taken once a chunk: each is at least `random_likelihood`, so a
+        // chunk's product stays far from underflow.
+        const CHUNK: usize = 32;
+        let (mut log_hits, mut randoms, mut unknowns) = (0.0, 0u32, 0u32);
+        let mut world = [(0.0, 0.0); CHUNK];
+        for chunk in scan.scored_in_robot.chunks(CHUNK) {
+            // Ask for the chunk's tiles first (see `TiledGrid::prefetch`).
+            for (w, &(px, py)) in world.iter_mut().zip(chunk) {
+                *w = to_world.apply(px, py);
+                grid.prefetch(grid.cell_of(w.0, w.1), false);
+            }
+            let mut product = 1.0;
+            for &(x, y) in &world[..chunk.len()] {
+                match self.point_term(grid, x, y) {
+                    Term::Hit(likelihood) => product *= likelihood,
+                    Term::Random => randoms += 1,
+                    Term::Unknown => unknowns += 1,
+                }
+            }
+            log_hits += product.ln();
+        }
+        self.scale * (log_hits + f64::from(randoms) * self.log_random + f64::from(unknowns) * self.log_unknown)
     }
+}
+
+/// What one end point scores: the likelihood of a hit on an occupied cell within
+/// the search radius, or a random reading (observed cells only), or unobserved space.
+enum Term {
+    Hit(f64),
+    Random,
+    Unknown,
 }
 
 /// Offsets of the cells whose centres lie within `radius_m` (plus half a cell) of the
@@ -169,6 +201,31 @@ mod tests {
                 assert!((s.point_log_likelihood(&g, x, y) - want).abs() < 1e-12, "at ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn a_scan_scores_the_sum_of_its_end_points() {
+        // The scan's score multiplies the hits' likelihoods a chunk at a time; it must
+        // equal the sum of the end points' own log-likelihoods, over hits, random
+        // readings and unobserved space alike, across several chunks.
+        let cfg = SensorConfig::default();
+        let s = SensorModel::new(&cfg, &GridConfig::default());
+        let g = wall_grid();
+        let ranges: Vec<f32> = (0..181).map(|i| 0.3 + (i * 37 % 101) as f32 * 0.02).collect();
+        let scan = PreparedScan::new(&ranges, -1.5, 0.0167, 80.0, &Pose2::IDENTITY, &cfg);
+        assert!(scan.scored_in_robot.len() > 64);
+        let pose = Pose2::new(0.1, -0.2, 0.05);
+        let to_world = pose.transform();
+        let terms: Vec<f64> = scan.scored_in_robot.iter().map(|&(px, py)| {
+            let (x, y) = to_world.apply(px, py);
+            s.point_log_likelihood(&g, x, y)
+        }).collect();
+        let kinds = |want: f64| terms.iter().filter(|&&t| (t - want).abs() < 1e-12).count();
+        assert!(kinds(cfg.random_likelihood.ln()) > 0 && kinds(cfg.unknown_likelihood.ln()) > 0);
+        assert!(terms.len() > kinds(cfg.random_likelihood.ln()) + kinds(cfg.unknown_likelihood.ln()), "some hits");
+        let want = cfg.likelihood_scale * terms.iter().sum::<f64>();
+        let got = s.log_likelihood(&g, &pose, &scan);
+        assert!((got - want).abs() < 1e-9 * want.abs().max(1.0), "{got} {want}");
     }
 
     #[test]
