@@ -128,6 +128,34 @@ mod frontend {
     }
 
     #[test]
+    fn a_heading_error_beyond_the_first_window_is_found_in_the_whole_one() {
+        // The search first tries the headings within `first_window_rad` (0.12) of
+        // odometry's prediction; odometry that misses a turn by 0.18 rad puts the
+        // match on that window's border, and the whole window (0.25) finds it.
+        let walls = room();
+        let config = LodometryConfig::default();
+        assert!(config.first_window_rad < 0.18 && 0.18 < config.search_window_rad);
+        let run = |config: LodometryConfig| {
+            let mut lodometry = Lodometry::try_new(config).unwrap();
+            let mut truth = Pose2::new(-2.0, 0.0, 0.0);
+            let mut odom = truth;
+            lodometry.push(0.0, Some(odom), &scan_at(&walls, &truth));
+            let mut poses = Vec::new();
+            for k in 1..12 {
+                let step = Pose2::new(0.08, 0.0, if k == 6 { 0.2 } else { 0.02 });
+                truth = truth * step;
+                odom = odom * Pose2::new(step.x, 0.0, if k == 6 { 0.02 } else { step.theta });
+                let pose = lodometry.push(k as f64 * 0.2, Some(odom), &scan_at(&walls, &truth));
+                assert_close(&pose, &truth, 0.01, 0.2f64.to_radians(), &format!("scan {k}"));
+                poses.push(pose);
+            }
+            poses
+        };
+        let whole_at_once = run(LodometryConfig { first_window_rad: 0.0, ..config.clone() });
+        assert_eq!(run(config), whole_at_once, "the same poses as searching the whole window at once");
+    }
+
+    #[test]
     fn a_gap_falls_back_to_the_odometry_increment() {
         let walls = room();
         let config = LodometryConfig::default();

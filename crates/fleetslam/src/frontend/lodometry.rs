@@ -299,30 +299,31 @@ impl Lodometry {
         // either, since nothing better is known.
         let gap = dt > self.config.max_gap_secs;
         let window = SearchWindow { linear_m: self.config.search_window_m, angular_rad: self.config.search_window_rad };
-        let (predicted, window) = match (odom, previous.anchor) {
+        // With odometry's prediction, the headings near it first (`first_window_rad`).
+        let first_window = SearchWindow { angular_rad: self.config.first_window_rad.min(window.angular_rad), ..window };
+        let (predicted, window, first_window) = match (odom, previous.anchor) {
             // A repeated odometry pose may mean the robot stands still, or that the
             // stream froze while it moves: predict constant velocity (which is
             // zero motion for a robot that stood still) in the usual window.
             (Some(now), Some(_)) if previous.odom == Some(now) => {
                 let increment = if gap { Pose2::IDENTITY } else { constant_velocity(previous, dt) };
-                (previous.world_from_robot * increment, window)
+                (previous.world_from_robot * increment, window, first_window)
             }
             (Some(now), Some((anchor_pose, anchor_odom))) => {
                 // The raw odometry increment since the last fresh odometry pose.
-                (anchor_pose * anchor_odom.between(&now), window)
+                (anchor_pose * anchor_odom.between(&now), window, first_window)
             }
             _ => {
                 self.stats.no_odometry_predictions += 1;
                 let increment = if gap { Pose2::IDENTITY } else { constant_velocity(previous, dt) };
-                (
-                    previous.world_from_robot * increment,
-                    SearchWindow {
-                        linear_m: self.config.no_odometry_window_m,
-                        angular_rad: self.config.no_odometry_window_rad,
-                    },
-                )
+                let wide = SearchWindow {
+                    linear_m: self.config.no_odometry_window_m,
+                    angular_rad: self.config.no_odometry_window_rad,
+                };
+                (previous.world_from_robot * increment, wide, wide)
             }
         };
+        let first_window = if first_window.angular_rad > 0.0 { first_window } else { window };
         outcome.predicted = predicted;
         if gap {
             outcome.source = PoseSource::GapFallback;
@@ -335,7 +336,10 @@ impl Lodometry {
         let match_started = Instant::now();
         let search_points = every_nth(points, self.config.max_search_points);
         let field = self.map.field();
-        let mut result = match_scan(field, points, &search_points, &predicted, window, &self.config);
+        let mut result = match_scan(field, points, &search_points, &predicted, first_window, &self.config);
+        if first_window != window && (result.at_window_edge || result.quality < self.config.retry_below_quality) {
+            result = match_scan(field, points, &search_points, &predicted, window, &self.config);
+        }
         // The prediction may be off by more than the window: odometry that froze
         // while the robot turned and then jumped to catch up (MIT CSAIL's reports
         // jumps of 0.5 rad that the robot made over a second), a wheel that slipped.
