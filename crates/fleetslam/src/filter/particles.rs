@@ -107,8 +107,8 @@ impl ParticleFilter {
     }
 
     /// One update of one instance with one record: predict with the action model,
-    /// weigh with the sensor model, resample if the effective sample size is low, add
-    /// the scan to the map, and extend the instance's path with `tag`.
+    /// weigh with the sensor model, add the scan to the map, extend the instance's
+    /// path with `tag`, and resample if the effective sample size is low.
     pub fn update(&mut self, instance: usize, motion: Motion, scan: &PreparedScan, tag: u32) {
         self.update_among(instance, motion, scan, tag, &Teammates::NONE)
     }
@@ -141,10 +141,9 @@ impl ParticleFilter {
         if climbs {
             self.stats.refined_updates += 1;
         }
-        //
-        // Then the map update M and the path, in the same pass: the particle's tiles
-        // are still in cache from S. (Resampling afterwards copies the updated maps
-        // and paths: each child gets what updating it after the copy would give.)
+        // Then, in the same pass, the map update M and the path: the particle's tiles
+        // are still in cache from S. (The resampling afterwards copies the updated
+        // maps and paths: each child gets what updating it after the copy would give.)
         let grid = &self.grid;
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
