@@ -128,8 +128,7 @@ impl TiledGrid {
     /// comparing `get` with the threshold, from the tile's bit masks.
     #[inline]
     pub fn state(&self, cell: Cell) -> CellState {
-        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
-        match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
+        match self.tile_of(cell) {
             Some(tile) => {
                 let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
                 if tile.known[row] >> col & 1 == 0 {
@@ -169,6 +168,12 @@ impl TiledGrid {
         Some((sy * self.tiles_w + sx) as usize)
     }
 
+    /// The tile holding `cell`, if there is one.
+    #[inline]
+    fn tile_of(&self, cell: Cell) -> Option<&Tile> {
+        self.slot_index(cell.0 >> TILE_BITS, cell.1 >> TILE_BITS).and_then(|i| self.slots[i].as_deref())
+    }
+
     /// Asks the CPU to start loading the bit masks of the tile holding `cell`, or
     /// with `row_of_cells` that cell's row of log-odds: a particle's tiles are
     /// mostly not in cache, and loads asked for together overlap where reading the
@@ -176,7 +181,7 @@ impl TiledGrid {
     #[inline]
     pub fn prefetch(&self, cell: Cell, row_of_cells: bool) {
         #[cfg(target_arch = "x86_64")]
-        if let Some(tile) = self.slot_index(cell.0 >> TILE_BITS, cell.1 >> TILE_BITS).and_then(|i| self.slots[i].as_deref()) {
+        if let Some(tile) = self.tile_of(cell) {
             if row_of_cells {
                 safe_arch::prefetch_t0(&tile.cells[((cell.1 & TILE_MASK) as usize) << TILE_BITS]);
             } else {
@@ -190,8 +195,7 @@ impl TiledGrid {
     /// Log-odds of a cell; 0.0 for cells never observed.
     #[inline]
     pub fn get(&self, cell: Cell) -> f32 {
-        let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
-        match self.slot_index(tx, ty).and_then(|i| self.slots[i].as_deref()) {
+        match self.tile_of(cell) {
             Some(tile) => tile.cells[(((cell.1 & TILE_MASK) as usize) << TILE_BITS) + (cell.0 & TILE_MASK) as usize],
             None => 0.0,
         }

@@ -40,17 +40,16 @@ impl SensorModel {
     /// Log-likelihood of one end point at world position (x, y).
     #[inline]
     pub fn point_log_likelihood(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> f64 {
-        match self.point_term(grid, x_m, y_m) {
+        match self.point_term(grid, x_m, y_m, grid.cell_of(x_m, y_m)) {
             Term::Hit(likelihood) => likelihood.ln(),
             Term::Random => self.log_random,
             Term::Unknown => self.log_unknown,
         }
     }
 
-    /// What one end point at world position (x, y) scores.
+    /// What one end point at world position (x, y), in `cell`, scores.
     #[inline]
-    fn point_term(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> Term {
-        let (cx, cy) = grid.cell_of(x_m, y_m);
+    fn point_term(&self, grid: &TiledGrid, x_m: f64, y_m: f64, (cx, cy): (i32, i32)) -> Term {
         let res = grid.resolution_m();
         // The tiles' occupied bits hold when the grid uses this model's threshold.
         let same_threshold = grid.occupied_above() == self.occupied_threshold;
@@ -100,16 +99,17 @@ impl SensorModel {
         // chunk's product stays far from underflow.
         const CHUNK: usize = 32;
         let (mut log_hits, mut randoms, mut unknowns) = (0.0, 0u32, 0u32);
-        let mut world = [(0.0, 0.0); CHUNK];
+        let mut world = [(0.0, 0.0, (0, 0)); CHUNK];
         for chunk in scan.scored_in_robot.chunks(CHUNK) {
             // Ask for the chunk's tiles first (see `TiledGrid::prefetch`).
             for (w, &(px, py)) in world.iter_mut().zip(chunk) {
-                *w = to_world.apply(px, py);
-                grid.prefetch(grid.cell_of(w.0, w.1), false);
+                let (x, y) = to_world.apply(px, py);
+                *w = (x, y, grid.cell_of(x, y));
+                grid.prefetch(w.2, false);
             }
             let mut product = 1.0;
-            for &(x, y) in &world[..chunk.len()] {
-                match self.point_term(grid, x, y) {
+            for &(x, y, cell) in &world[..chunk.len()] {
+                match self.point_term(grid, x, y, cell) {
                     Term::Hit(likelihood) => product *= likelihood,
                     Term::Random => randoms += 1,
                     Term::Unknown => unknowns += 1,
