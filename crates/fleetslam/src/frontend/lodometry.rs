@@ -299,8 +299,11 @@ impl Lodometry {
         // either, since nothing better is known.
         let gap = dt > self.config.max_gap_secs;
         let window = SearchWindow { linear_m: self.config.search_window_m, angular_rad: self.config.search_window_rad };
-        // With odometry's prediction, the headings near it first (`first_window_rad`).
-        let first_window = SearchWindow { angular_rad: self.config.first_window_rad.min(window.angular_rad), ..window };
+        // With odometry's prediction, the headings near it first (`first_window_rad`;
+        // 0: the whole window at once).
+        let first_rad = self.config.first_window_rad;
+        let first_window =
+            SearchWindow { angular_rad: if first_rad > 0.0 { first_rad.min(window.angular_rad) } else { window.angular_rad }, ..window };
         let (predicted, window, first_window) = match (odom, previous.anchor) {
             // A repeated odometry pose may mean the robot stands still, or that the
             // stream froze while it moves: predict constant velocity (which is
@@ -323,7 +326,6 @@ impl Lodometry {
                 (previous.world_from_robot * increment, wide, wide)
             }
         };
-        let first_window = if first_window.angular_rad > 0.0 { first_window } else { window };
         outcome.predicted = predicted;
         if gap {
             outcome.source = PoseSource::GapFallback;
