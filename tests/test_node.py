@@ -125,7 +125,14 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
         procs[1].send_signal(signal.SIGKILL)
         procs[1].wait()
         killed_at = status(data[1])["robots"]["robot1"]["records"]
-        # As if the kill came in the middle of a write.
+        # As if the kill came in the middle of a write. (It may really have: then a
+        # log already ends in part of a line, and the restart drops that part too.)
+        torn = {}
+        for robot in ROBOTS:
+            log = data[1] / f"{robot}.clf"
+            tail = len(log.read_bytes().rpartition(b"\n")[2]) if log.exists() else 0
+            if tail or robot == "robot0":
+                torn[robot] = tail + (len("ROBOTLASER1 0 -1.57 3.14") if robot == "robot0" else 0)
         with open(data[1] / "robot0.clf", "a") as f:
             f.write("ROBOTLASER1 0 -1.57 3.14")
         inject_bad_payloads(ports[0])
@@ -164,7 +171,7 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
             assert got == want, f"node {i}: {robot}'s log differs ({len(got)} records, {len(want)} expected)"
             assert (d / f"{robot}.clf").read_text().endswith(f"# fleetslam end {len(want)}\n")
         assert runs[i]["robots"].keys() == set(ROBOTS)
-    assert runs[1]["torn_bytes_dropped"] == {"robot0": len("ROBOTLASER1 0 -1.57 3.14")}
+    assert runs[1]["torn_bytes_dropped"] == torn
     assert runs[3]["counts"]["fetched"] > 0, "the late node caught up through queries"
     assert runs[1]["counts"]["fetched"] > 0, "the restarted node fetched what it missed"
 
