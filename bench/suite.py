@@ -4,6 +4,7 @@
     python3 bench/suite.py --quick                       # every case shrunk: a smoke test of a few minutes
     python3 bench/suite.py --cases intel-30 frontend --json a.json
     python3 bench/suite.py --quick --cases frontend team4-1h-100 --particles 5
+    python3 bench/suite.py --cases paper-team4-1h-500 --repeat 5  # the median run, and the spread
     python3 bench/compare.py before.json after.json      # two runs side by side
 
 Cases (the names are stable, scripts and JSON files refer to them):
@@ -36,6 +37,15 @@ backlog length (run.json's timings.update_ms_by_backlog): bounded time means p99
 not grow with the backlog. The relation error is
 `fleetslam eval relations trajectory.tum intel.relations` (mean translational error;
 with --quick only the relations inside the first 300 s are matched).
+
+With --repeat N every case runs N times in a row (the outputs in OUTDIR/<case>/ are
+then the last run's). The table shows the median run, the run whose real-time
+factor is the median (the lower middle one for an even N; wall time where a case
+has no real-time factor), and a second table the spread: median, lowest and highest
+of the wall time, the real-time factor and the mean update time over the N runs.
+The JSON holds the median run's metrics as the case's, and every run's under
+`repeats`. On a shared or virtual machine one run's timing can be well off the
+others' (this project's 2-core VM: 38-46 s for the same mapping); compare medians.
 
 A case that runs longer than --timeout seconds gets SIGINT (fleetslam then writes
 its outputs for the data read so far, marked interrupted) and, 60 s later, SIGKILL;
@@ -137,6 +147,8 @@ METRICS: List[Tuple[str, str, str, str]] = [
     ("frontend_match_secs", "front end matching", "s", "lower"),
 ]
 METRIC_KEYS = [m[0] for m in METRICS]
+#: The metrics whose spread over repeated runs the second table gives.
+SPREAD_KEYS = [("wall_secs", "wall (s)", 1), ("real_time_factor", "real time ×", 1), ("update_ms_mean", "update ms mean", 2)]
 
 
 # --- data ------------------------------------------------------------------------
@@ -317,6 +329,39 @@ def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs
     return result
 
 
+def median_run(runs: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """Of repeated results of one case, the one whose real-time factor (else wall
+    time) is the median; the lower middle one for an even count. Runs that did not
+    end ok are never the median while one did."""
+    ok = [r for r in runs if r["status"] == "ok"] or runs
+    def key(r: Dict[str, Any]) -> float:
+        m = r["metrics"]
+        if m.get("real_time_factor") is not None:
+            return m["real_time_factor"]
+        return -(m.get("wall_secs") or 0.0)
+    ranked = sorted(ok, key=key)
+    return ranked[(len(ranked) - 1) // 2]
+
+
+def run_repeated(case: Case, repeat: int, **kwargs: Any) -> Dict[str, Any]:
+    """`run_case` `repeat` times (stopping at a run that is not ok): the median run's
+    result, with every run's metrics under "repeats" when there is more than one."""
+    runs = []
+    for k in range(repeat):
+        r = run_case(case, **kwargs)
+        runs.append(r)
+        if r["status"] != "ok":
+            break
+        if repeat > 1:
+            print(f"{case.name}: run {k + 1} of {repeat}: {r['metrics']['wall_secs']:.1f} s", file=sys.stderr, flush=True)
+    if len(runs) == 1 and repeat == 1:
+        return runs[0]
+    bad = next((r for r in runs if r["status"] != "ok"), None)
+    result = dict(bad if bad is not None else median_run(runs))
+    result["repeats"] = [r["metrics"] for r in runs]
+    return result
+
+
 def metrics_of_run(run: Dict[str, Any]) -> Dict[str, Any]:
     """The flat metrics in a run.json of `fleetslam map`, `lodo` or `team` (also one
     written before the team's run.json had a counts block)."""
@@ -399,6 +444,18 @@ def print_table(results: List[Dict[str, Any]], file=sys.stdout) -> None:
         for name, b in backlog:
             print(f"| {name} | {b['backlog_from']}-{b['backlog_to']} | {b['updates']} | {b['mean_ms']:.2f} "
                   f"| {b['p99_ms']:.2f} | {b['max_ms']:.2f} |", file=file)
+    repeated = [r for r in results if len(r.get("repeats") or []) > 1]
+    if repeated:
+        print("\nSpread over the repeated runs: median [lowest, highest]:\n", file=file)
+        print("| case | runs | " + " | ".join(label for _, label, _ in SPREAD_KEYS) + " |", file=file)
+        print("|---|---|" + "---|" * len(SPREAD_KEYS), file=file)
+        for r in repeated:
+            cells = []
+            for key, _, digits in SPREAD_KEYS:
+                values = sorted(v for v in (m.get(key) for m in r["repeats"]) if v is not None)
+                cells.append("-" if not values else f"{fmt(values[(len(values) - 1) // 2], digits)} "
+                             f"[{fmt(values[0], digits)}, {fmt(values[-1], digits)}]")
+            print(f"| {r['name']} | {len(r['repeats'])} | " + " | ".join(cells) + " |", file=file)
     for r in results:
         if r["status"] != "ok":
             print(f"\n{r['name']}: {r['reason']}", file=file)
@@ -435,9 +492,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help="run outputs go to OUTDIR/<case>/, the simulated team to OUTDIR/data/ (default bench-out)")
     p.add_argument("--json", type=Path, metavar="FILE", help="results as JSON (default OUTDIR/suite.json)")
     p.add_argument("--label", help="a name for this run in the JSON (compare.py shows it; default: the git commit)")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="run every case N times; report the median run and the spread (default 1)")
     args = p.parse_args(argv)
     if args.particles is not None and args.particles < 1:
         p.error("--particles must be at least 1")
+    if args.repeat < 1:
+        p.error("--repeat must be at least 1")
     by_name = {c.name: c for c in CASES}
     cases = [by_name[n] for n in dict.fromkeys(args.cases)]
     outdir: Path = args.output
@@ -447,8 +508,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     results = []
     for case in cases:
         print(f"{case.name}: {case.what}{' (quick)' if args.quick else ''} ...", file=sys.stderr, flush=True)
-        r = run_case(case, outdir, outdir / "data", args.quick, args.timeout, args.particles, args.seed,
-                     args.config.resolve() if args.config else None)
+        r = run_repeated(case, args.repeat, outdir=outdir, data_dir=outdir / "data", quick=args.quick,
+                         timeout_secs=args.timeout, particles=args.particles, seed=args.seed,
+                         config=args.config.resolve() if args.config else None)
         print(f"{case.name}: {r['status']}" + (f", {r['metrics']['wall_secs']:.1f} s" if r["metrics"]["wall_secs"] else "")
               + (f" ({r['reason']})" if r["reason"] and r["status"] == "skipped" else ""), file=sys.stderr, flush=True)
         results.append(r)
@@ -463,6 +525,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "seed": args.seed,
         "config": os.fspath(args.config) if args.config else None,
         "timeout_secs": args.timeout,
+        "repeat": args.repeat,
         "git": git,
         "fleetslam": installed_fleetslam(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},

@@ -164,3 +164,34 @@ def test_metrics_of_a_team_run_json_without_counts():
     m = suite.metrics_of_run(run)
     assert (m["scans_read"], m["scans_used"]) == (42, 20)
     assert m["grid_full_copy_fraction"] == 0.25 and m["grid_shared_share"] == 0.5 and m["grid_bytes"] == 4196
+
+
+def test_repeated_runs_report_the_median_run_and_the_spread(tmp_path):
+    r = run_script("suite.py", "--quick", "--cases", TEAM_CASE, "--particles", "5", "--repeat", "3",
+                   "-o", str(tmp_path / "out"), "--json", str(tmp_path / "r.json"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["repeat"] == 3
+    case = doc["cases"][0]
+    runs = case["repeats"]
+    assert case["status"] == "ok" and len(runs) == 3
+    factors = sorted(m["real_time_factor"] for m in runs)
+    assert case["metrics"]["real_time_factor"] == factors[1]
+    # Every run maps the same data the same way; only the timings differ.
+    assert len({(m["scans_used"], m["grid_live_tiles"]) for m in runs}) == 1
+    row = next(line for line in r.stdout.splitlines() if line.startswith(f"| {TEAM_CASE} | 3 | "))
+    assert f"{factors[1]:.1f} [{factors[0]:.1f}, {factors[2]:.1f}]" in row
+    assert "| case | runs | wall (s) | real time × | update ms mean |" in r.stdout
+
+
+def test_the_median_run_is_an_ok_run_the_lower_middle_one():
+    def result(status, factor, wall):
+        return {"status": status, "metrics": {"real_time_factor": factor, "wall_secs": wall}}
+    runs = [result("ok", 90.0, 1.0), result("ok", 70.0, 1.0), result("ok", 80.0, 1.0), result("ok", 100.0, 1.0)]
+    assert suite.median_run(runs)["metrics"]["real_time_factor"] == 80.0
+    # Runs that did not end ok do not count while one did.
+    failed = [result("failed", 85.0, 1.0), result("timeout", 95.0, 1.0)]
+    assert suite.median_run(runs[1:3] + failed)["metrics"]["real_time_factor"] == 70.0
+    # Without a real-time factor (the front end alone): the median wall time.
+    walls = [result("ok", None, w) for w in (3.0, 1.0, 2.0)]
+    assert suite.median_run(walls)["metrics"]["wall_secs"] == 2.0

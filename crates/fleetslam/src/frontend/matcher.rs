@@ -100,12 +100,13 @@ pub fn correlative_search(
         })
         .collect();
     let mut acc = vec![0.0f32; side * side];
+    let mut corners: Vec<usize> = Vec::with_capacity(points_in_robot.len());
     let mut best = (f64::NEG_INFINITY, *predicted, 0.0, false);
     for k in -na..=na {
         let dtheta = k as f64 * step_rad;
         let theta = predicted.theta + dtheta;
         let (s, c) = theta.sin_cos();
-        acc.fill(0.0);
+        corners.clear();
         for &(px, py) in points_in_robot {
             let (ix, iy) = field.cell_of(predicted.x + c * px - s * py, predicted.y + s * px + c * py);
             // An end point whose whole neighbourhood is not inside the field lies
@@ -113,14 +114,14 @@ pub fn correlative_search(
             if ix < n || iy < n || ix + n >= w || iy + n >= h {
                 continue;
             }
-            let corner = ((iy - n) * w + ix - n) as usize;
-            match side {
-                // The default window (0.3 m at 0.05 m): a fixed size the compiler unrolls.
-                13 => add_window::<13>(&mut acc, scores, corner, w as usize),
-                // `no_odometry_window_m` (0.4 m).
-                17 => add_window::<17>(&mut acc, scores, corner, w as usize),
-                _ => add_window_any(&mut acc, scores, corner, w as usize, side),
-            }
+            corners.push(((iy - n) * w + ix - n) as usize);
+        }
+        match side {
+            // The default window (0.3 m at 0.05 m): a fixed size the compiler unrolls.
+            13 => sum_windows::<13>(&mut acc, scores, &corners, w as usize),
+            // `no_odometry_window_m` (0.4 m).
+            17 => sum_windows::<17>(&mut acc, scores, &corners, w as usize),
+            _ => sum_windows_any(&mut acc, scores, &corners, w as usize, side),
         }
         let prior_r = (-dtheta * dtheta * half_inv_r2).exp();
         for (idx, (&a, &pt)) in acc.iter().zip(&prior_t).enumerate() {
@@ -137,30 +138,39 @@ pub fn correlative_search(
     (best.1, best.2, best.3)
 }
 
-/// Adds the side x side window of `scores` whose first cell is `corner` (rows `w`
-/// apart) onto `acc`, row by row.
+/// Sets `acc` (side x side candidates) to the sum, over the end points, of the side x
+/// side window of `scores` whose first cell is the end point's corner (rows `w`
+/// apart). A candidate row at a time, over all end points: the row's sums stay in
+/// registers instead of going back to memory once per end point. Each sum takes the
+/// end points in order, from 0.0, as adding whole windows one end point at a time.
 #[inline]
-fn add_window<const SIDE: usize>(acc: &mut [f32], scores: &[f32], corner: usize, w: usize) {
+fn sum_windows<const SIDE: usize>(acc: &mut [f32], scores: &[f32], corners: &[usize], w: usize) {
     for (dy, acc_row) in acc.chunks_exact_mut(SIDE).enumerate() {
-        let start = corner + dy * w;
-        let row = scores.get(start..start + SIDE).and_then(|r| <&[f32; SIDE]>::try_from(r).ok());
-        let (Some(row), Ok(acc_row)) = (row, <&mut [f32; SIDE]>::try_from(acc_row)) else {
-            continue;
-        };
-        for i in 0..SIDE {
-            acc_row[i] += row[i];
+        let mut sums = [0.0f32; SIDE];
+        for &corner in corners {
+            let start = corner + dy * w;
+            let Some(row) = scores.get(start..start + SIDE).and_then(|r| <&[f32; SIDE]>::try_from(r).ok()) else {
+                continue;
+            };
+            for i in 0..SIDE {
+                sums[i] += row[i];
+            }
         }
+        acc_row.copy_from_slice(&sums);
     }
 }
 
-fn add_window_any(acc: &mut [f32], scores: &[f32], corner: usize, w: usize, side: usize) {
+fn sum_windows_any(acc: &mut [f32], scores: &[f32], corners: &[usize], w: usize, side: usize) {
+    acc.fill(0.0);
     for (dy, acc_row) in acc.chunks_exact_mut(side).enumerate() {
-        let start = corner + dy * w;
-        let Some(row) = scores.get(start..start + side) else {
-            continue;
-        };
-        for (a, &v) in acc_row.iter_mut().zip(row) {
-            *a += v;
+        for &corner in corners {
+            let start = corner + dy * w;
+            let Some(row) = scores.get(start..start + side) else {
+                continue;
+            };
+            for (a, &v) in acc_row.iter_mut().zip(row) {
+                *a += v;
+            }
         }
     }
 }
@@ -296,23 +306,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn fixed_size_windows_add_what_the_general_one_does() {
-        // A 40 x 30 field of varied scores; windows of 13 and 17 at a few corners.
+    fn window_sums_add_each_end_points_window_in_order() {
+        // A 40 x 30 field of varied scores; windows of 13 and 17 at a few corners,
+        // against adding each end point's whole window onto the sums in turn.
         let (w, h) = (40usize, 30usize);
         assert!(10 * w + 20 + 16 * w + 16 < w * h);
         let scores: Vec<f32> = (0..w * h).map(|k| ((k * 7919 % 1000) as f32) * 1e-3).collect();
-        for corner in [0, 3 * w + 5, 10 * w + 20] {
-            let mut a = vec![0.5f32; 13 * 13];
-            let mut b = a.clone();
-            add_window::<13>(&mut a, &scores, corner, w);
-            add_window_any(&mut b, &scores, corner, w, 13);
-            assert_eq!(a, b);
-            assert!((a[13 + 2] - (0.5 + scores[corner + w + 2])).abs() == 0.0);
-            let mut a = vec![0.0f32; 17 * 17];
-            let mut b = a.clone();
-            add_window::<17>(&mut a, &scores, corner, w);
-            add_window_any(&mut b, &scores, corner, w, 17);
-            assert_eq!(a, b);
+        let corners = [0, 3 * w + 5, 10 * w + 20, 3 * w + 6, 0];
+        for side in [13usize, 17] {
+            let mut want = vec![0.0f32; side * side];
+            for &corner in &corners {
+                for dy in 0..side {
+                    for dx in 0..side {
+                        want[dy * side + dx] += scores[corner + dy * w + dx];
+                    }
+                }
+            }
+            let mut any = vec![0.5f32; side * side];
+            sum_windows_any(&mut any, &scores, &corners, w, side);
+            assert_eq!(any, want, "side {side}");
+            let mut fixed = vec![0.5f32; side * side];
+            match side {
+                13 => sum_windows::<13>(&mut fixed, &scores, &corners, w),
+                _ => sum_windows::<17>(&mut fixed, &scores, &corners, w),
+            }
+            assert_eq!(fixed, want, "side {side}");
         }
     }
 
