@@ -41,8 +41,9 @@ with --quick only the relations inside the first 300 s are matched).
 With --repeat N every case runs N times in a row (the outputs in OUTDIR/<case>/ are
 then the last run's). The table shows the median run, the run whose real-time
 factor is the median (the lower middle one for an even N; wall time where a case
-has no real-time factor), and a second table the spread: median, lowest and highest
-of the wall time, the real-time factor and the mean update time over the N runs.
+has no real-time factor), and a second table the spread: the median run's wall
+time, real-time factor and mean update time, each with the lowest and highest of the
+N runs.
 The JSON holds the median run's metrics as the case's, and every run's under
 `repeats`. On a shared or virtual machine one run's timing can be well off the
 others' (this project's 2-core VM: 38-46 s for the same mapping); compare medians.
@@ -446,15 +447,15 @@ def print_table(results: List[Dict[str, Any]], file=sys.stdout) -> None:
                   f"| {b['p99_ms']:.2f} | {b['max_ms']:.2f} |", file=file)
     repeated = [r for r in results if len(r.get("repeats") or []) > 1]
     if repeated:
-        print("\nSpread over the repeated runs: median [lowest, highest]:\n", file=file)
+        print("\nSpread over the repeated runs: the median run's value [lowest, highest of all runs]:\n", file=file)
         print("| case | runs | " + " | ".join(label for _, label, _ in SPREAD_KEYS) + " |", file=file)
         print("|---|---|" + "---|" * len(SPREAD_KEYS), file=file)
         for r in repeated:
             cells = []
             for key, _, digits in SPREAD_KEYS:
-                values = sorted(v for v in (m.get(key) for m in r["repeats"]) if v is not None)
-                cells.append("-" if not values else f"{fmt(values[(len(values) - 1) // 2], digits)} "
-                             f"[{fmt(values[0], digits)}, {fmt(values[-1], digits)}]")
+                values = [v for v in (m.get(key) for m in r["repeats"]) if v is not None]
+                cells.append("-" if not values else f"{fmt(r['metrics'].get(key), digits)} "
+                             f"[{fmt(min(values), digits)}, {fmt(max(values), digits)}]")
             print(f"| {r['name']} | {len(r['repeats'])} | " + " | ".join(cells) + " |", file=file)
     for r in results:
         if r["status"] != "ok":
