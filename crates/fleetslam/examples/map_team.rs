@@ -61,14 +61,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let checksum = cells.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, c| (h ^ u64::from(c.to_bits())).wrapping_mul(0x100_0000_01b3));
     eprintln!("best map {width} x {height} cells, checksum {checksum:016x}");
     eprintln!(
-        "read {t_read:.1} s, mapping {t_map:.1} s (filter updates {filter_secs:.1} s: {} updates, mean {:.2} ms, p99 {:.2} ms), map drawn in {t_draw:.2} s ({} tiles); grid: {} unique tiles of {} refs, {} shared",
+        "read {t_read:.1} s, mapping {t_map:.1} s (filter updates {filter_secs:.1} s: {} updates, mean {:.2} ms, p99 {:.2} ms), map drawn in {t_draw:.2} s ({} tiles); grid: {} unique tiles of {} refs, {} shared; {} resamplings",
         secs.len(),
         filter_secs / secs.len().max(1) as f64 * 1e3,
         p99 * 1e3,
         map.tile_count(),
         mem.unique_tiles,
         mem.tile_refs,
-        mem.shared_tiles
+        mem.shared_tiles,
+        mapper.filter().stats.resamples
     );
     for r in mapper.reports() {
         eprintln!("  {}: {} scans, {} kept, joined {:?}, updates {}", r.name, r.scans, r.kept, r.join.map(|j| j.stamp_secs), r.updates);

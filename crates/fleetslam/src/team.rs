@@ -215,6 +215,65 @@ struct Cursor {
 /// detection discs masked out of the scan).
 type FrontEndAhead = (usize, Pose2, Vec<(f64, f64, f64)>);
 
+/// Events a robot's front end runs ahead through: its detections, and its scans
+/// (with the record when the front end has not run on it yet).
+#[derive(Clone, Debug)]
+enum FrontEndItem {
+    Seen(f64, Pose2),
+    Scan { index: usize, stamp: f64, record: Option<ScanRecord> },
+}
+
+/// The front ends, out of the mapper while they run beside the filter, and what
+/// they have got through.
+struct FrontEndRun {
+    front_ends: Vec<Option<Lodometry>>,
+    /// Each robot's recent detections as of the events the front ends have read.
+    seen: Vec<VecDeque<(f64, Pose2)>>,
+    /// Each robot's last scan index run through a front end.
+    done: Vec<isize>,
+    has_odometry: Vec<bool>,
+    team: TeamConfig,
+    sensor: crate::config::SensorConfig,
+    robot_radius_m: f64,
+}
+
+impl FrontEndRun {
+    /// Runs every robot's front end through its items, robots side by side; returns
+    /// each robot's results, oldest first.
+    fn run(&mut self, items: Vec<Vec<FrontEndItem>>) -> Vec<Vec<FrontEndAhead>> {
+        let (team, sensor, radius) = (&self.team, &self.sensor, self.robot_radius_m);
+        self.front_ends
+            .par_iter_mut()
+            .zip(self.seen.par_iter_mut())
+            .zip(items)
+            .zip(self.has_odometry.par_iter())
+            .map(|(((front_end, seen), items), &has_odometry)| {
+                let mut out = Vec::new();
+                let Some(front_end) = front_end.as_mut() else { return out };
+                for item in items {
+                    match item {
+                        FrontEndItem::Seen(stamp, pose) => seen.push_back((stamp, pose)),
+                        FrontEndItem::Scan { index, stamp, record } => {
+                            while seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
+                                seen.pop_front();
+                            }
+                            let Some(record) = record else { continue };
+                            let discs = detection_discs(&*seen, stamp, team, radius);
+                            let mut scan = record.prepare(sensor);
+                            if !discs.is_empty() {
+                                scan = scan.without_points_near(&discs);
+                            }
+                            let pose = front_end.push(stamp, has_odometry.then_some(record.odom), &scan);
+                            out.push((index, pose, discs));
+                        }
+                    }
+                }
+                out
+            })
+            .collect()
+    }
+}
+
 /// One filter update: robot r's instance took its kept scan, with the beams on
 /// these other instances dropped.
 #[derive(Debug)]
@@ -591,19 +650,13 @@ impl TeamMapper {
     pub fn step(&mut self, max_work: usize) -> usize {
         self.sort_pushed();
         let start = self.next_event;
-        self.run_front_ends_ahead(max_work);
-        for _ in 0..max_work {
+        let end = (start + max_work).min(self.events.len());
+        if self.config.filter.parallel && self.config.input.motion == MotionSource::Lodometry && start < end {
+            self.read_beside_front_ends(end);
+        }
+        for _ in (self.next_event - start)..max_work {
             if self.next_event < self.events.len() {
-                let event = self.events[self.next_event];
-                self.next_event += 1;
-                match event {
-                    Event::Detection { robot, encounter } => {
-                        let e = &self.encounters[encounter];
-                        self.robots[robot].recent_seen.push_back((e.stamp_secs, e.pose));
-                        self.robots[robot].pending.push_back(encounter);
-                    }
-                    Event::Scan { robot, index } => self.on_scan(robot, index),
-                }
+                self.read_event();
             } else if self.open {
                 break;
             } else if !self.finished {
@@ -627,57 +680,88 @@ impl TeamMapper {
         self.next_event - start
     }
 
-    /// Runs the front ends over the scans of the next `max_work` events ahead of the
-    /// filter, every robot's on its own thread (`[filter] parallel`): a robot's front
-    /// end depends only on its own scans and detections, so the results are those of
-    /// running it scan by scan in `on_scan`.
-    fn run_front_ends_ahead(&mut self, max_work: usize) {
-        if !self.config.filter.parallel || self.config.input.motion != MotionSource::Lodometry {
-            return;
+    /// Reads the next event.
+    fn read_event(&mut self) {
+        let event = self.events[self.next_event];
+        self.next_event += 1;
+        match event {
+            Event::Detection { robot, encounter } => {
+                let e = &self.encounters[encounter];
+                self.robots[robot].recent_seen.push_back((e.stamp_secs, e.pose));
+                self.robots[robot].pending.push_back(encounter);
+            }
+            Event::Scan { robot, index } => self.on_scan(robot, index),
         }
-        let window = &self.events[self.next_event..(self.next_event + max_work).min(self.events.len())];
-        let mut todo: Vec<Vec<Event>> = vec![Vec::new(); self.robots.len()];
-        for &e in window {
-            match e {
-                Event::Detection { robot, .. } | Event::Scan { robot, .. } => todo[robot].push(e),
+    }
+
+    /// Reads the events up to `end` (`[filter] parallel`, lodometry), a few at a
+    /// time, while the robots' front ends run through the next few beside the filter
+    /// (and through those after `end` once all data is in, for the next step). A
+    /// robot's front end depends only on its own scans and detections, so the
+    /// results are those of running it scan by scan in `on_scan`; there, each scan
+    /// finds its pose computed ahead.
+    fn read_beside_front_ends(&mut self, end: usize) {
+        const CHUNK: usize = 50;
+        let mut run = FrontEndRun {
+            front_ends: self.robots.iter_mut().map(|r| r.front_end.take()).collect(),
+            seen: self.robots.iter().map(|r| r.recent_seen.clone()).collect(),
+            done: self.robots.iter().map(|r| r.ahead.back().map(|a| a.0 as isize).unwrap_or(r.stamps.len() as isize - 1)).collect(),
+            has_odometry: self.robots.iter().map(|r| r.has_odometry).collect(),
+            team: self.config.team.clone(),
+            sensor: self.config.sensor.clone(),
+            robot_radius_m: self.spec.robot_radius_m,
+        };
+        let first = self.front_end_items(self.next_event, (self.next_event + CHUNK).min(end), &mut run.done);
+        let results = run.run(first);
+        self.store_ahead(results);
+        while self.next_event < end {
+            let (a, b) = (self.next_event, (self.next_event + CHUNK).min(end));
+            let next_end = if b < end { (b + CHUNK).min(end) } else if !self.open { (b + CHUNK).min(self.events.len()) } else { b };
+            let next = (next_end > b).then(|| self.front_end_items(b, next_end, &mut run.done));
+            let (results, ()) = rayon::join(
+                || next.map(|items| run.run(items)),
+                || {
+                    for _ in a..b {
+                        self.read_event();
+                    }
+                },
+            );
+            if let Some(results) = results {
+                self.store_ahead(results);
             }
         }
-        if todo.iter().filter(|t| t.iter().any(|e| matches!(e, Event::Scan { .. }))).count() < 2 {
-            return; // one robot's scans: nothing to run side by side
+        for (robot, front_end) in self.robots.iter_mut().zip(run.front_ends) {
+            robot.front_end = front_end;
         }
-        let (team, radius, encounters) = (&self.config.team, self.spec.robot_radius_m, &self.encounters);
-        let sensor = &self.config.sensor;
-        self.robots.par_iter_mut().zip(todo).for_each(|(robot, events)| {
-            let done = robot.ahead.back().map(|a| a.0 as isize).unwrap_or(robot.stamps.len() as isize - 1);
-            let mut seen = robot.recent_seen.clone();
-            let Robot { front_end, records, ahead, has_odometry, .. } = robot;
-            let Some(front_end) = front_end.as_mut() else { return };
-            for e in events {
-                match e {
-                    Event::Detection { encounter, .. } => {
-                        let e = &encounters[encounter];
-                        seen.push_back((e.stamp_secs, e.pose));
+    }
+
+    /// Each robot's front-end items among events `a..b`; scans after `done` carry
+    /// their record (and move `done` on).
+    fn front_end_items(&self, a: usize, b: usize, done: &mut [isize]) -> Vec<Vec<FrontEndItem>> {
+        let mut items = vec![Vec::new(); self.robots.len()];
+        for &e in &self.events[a..b] {
+            match e {
+                Event::Detection { robot, encounter } => {
+                    let e = &self.encounters[encounter];
+                    items[robot].push(FrontEndItem::Seen(e.stamp_secs, e.pose));
+                }
+                Event::Scan { robot, index } => {
+                    let record = &self.robots[robot].records[index];
+                    let todo = index as isize > done[robot];
+                    if todo {
+                        done[robot] = index as isize;
                     }
-                    Event::Scan { index, .. } => {
-                        let record = &records[index];
-                        let stamp = record.stamp_secs;
-                        while seen.front().is_some_and(|&(t, _)| t < stamp - team.detection_mask_s) {
-                            seen.pop_front();
-                        }
-                        if index as isize <= done {
-                            continue;
-                        }
-                        let discs = detection_discs(&seen, stamp, team, radius);
-                        let mut scan = record.prepare(sensor);
-                        if !discs.is_empty() {
-                            scan = scan.without_points_near(&discs);
-                        }
-                        let pose = front_end.push(stamp, has_odometry.then_some(record.odom), &scan);
-                        ahead.push_back((index, pose, discs));
-                    }
+                    items[robot].push(FrontEndItem::Scan { index, stamp: record.stamp_secs, record: todo.then(|| record.clone()) });
                 }
             }
-        });
+        }
+        items
+    }
+
+    fn store_ahead(&mut self, results: Vec<Vec<FrontEndAhead>>) {
+        for (robot, results) in self.robots.iter_mut().zip(results) {
+            robot.ahead.extend(results);
+        }
     }
 
     /// One scan arrives: front end, decimation, queue, and (when its robot is in the
@@ -696,6 +780,9 @@ impl TeamMapper {
             Some(a) if a.0 == i => robot.ahead.pop_front().map(|(_, pose, discs)| (pose, discs)).unwrap_or_default(),
             _ => {
                 let discs = detection_discs(&robot.recent_seen, stamp, team, self.spec.robot_radius_m);
+                // (Beside the filter, the front ends are out of the robots: every
+                // scan read then finds its pose computed ahead.)
+                debug_assert!(robot.front_end.is_some() || self.config.input.motion == MotionSource::Odometry, "scan {i} of robot {r} has no front end");
                 let pose = match &mut robot.front_end {
                     Some(front_end) => {
                         let mut scan = record.prepare(sensor);

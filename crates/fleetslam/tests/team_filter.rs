@@ -437,8 +437,10 @@ fn incremental_mapper_equals_the_offline_one() {
 
 #[test]
 fn parallel_and_serial_team_runs_are_identical() {
-    // In parallel, the robots' front ends run side by side ahead of the filter and
-    // the particles are updated on several threads; the result must not change.
+    // In parallel, the robots' front ends run side by side, a few events ahead,
+    // beside the filter (over a step's events, and past its end once all data is
+    // in), and the particles are updated on several threads; the result must not
+    // change, whatever the steps' sizes.
     let run_with = |parallel: bool, chunk: usize| {
         let mut config = Config::default();
         config.filter.particles = 20;
@@ -452,6 +454,7 @@ fn parallel_and_serial_team_runs_are_identical() {
     let serial = run_with(false, 50);
     assert_eq!(run_with(true, 50), serial);
     assert_eq!(run_with(true, 7), serial);
+    assert_eq!(run_with(true, 1000), serial);
 }
 
 #[test]

@@ -289,10 +289,12 @@ pub fn mask_near(others: impl Iterator<Item = Pose2>, radius_m: f64, world_from_
 }
 
 /// Runs `f` on every particle, in parallel or not; `f` draws only from streams keyed
-/// by the particle's index, so both give the same result.
+/// by the particle's index, so both give the same result. In parallel, at most four
+/// particles a task: with rayon's own split, one thread sat idle at the end of some
+/// updates (a 600 s team at 500 particles kept 1.86 of 2 cores busy, 1.90 so).
 fn for_each_particle(particles: &mut [Particle], parallel: bool, f: impl Fn(usize, &mut Particle) + Sync + Send) {
     if parallel {
-        particles.par_iter_mut().enumerate().for_each(|(i, p)| f(i, p));
+        particles.par_iter_mut().enumerate().with_max_len(4).for_each(|(i, p)| f(i, p));
     } else {
         particles.iter_mut().enumerate().for_each(|(i, p)| f(i, p));
     }
