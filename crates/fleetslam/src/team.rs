@@ -25,7 +25,7 @@
 //! the action model's floor noise re-spreads its hypotheses and its own scans weigh
 //! them again.
 
-use crate::config::{Config, ConfigError, InputConfig, MotionSource, TeamConfig, TeamMode};
+use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig, TeamConfig, TeamMode};
 use crate::filter::particles::{mask_near, Teammates};
 use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
@@ -233,7 +233,7 @@ struct FrontEndRun {
     done: Vec<isize>,
     has_odometry: Vec<bool>,
     team: TeamConfig,
-    sensor: crate::config::SensorConfig,
+    sensor: SensorConfig,
     robot_radius_m: f64,
 }
 
@@ -259,11 +259,7 @@ impl FrontEndRun {
                             }
                             let Some(record) = record else { continue };
                             let discs = detection_discs(&*seen, stamp, team, radius);
-                            let mut scan = record.prepare(sensor);
-                            if !discs.is_empty() {
-                                scan = scan.without_points_near(&discs);
-                            }
-                            let pose = front_end.push(stamp, has_odometry.then_some(record.odom), &scan);
+                            let pose = front_end_pose(front_end, &record, &discs, sensor, has_odometry);
                             out.push((index, pose, discs));
                         }
                     }
@@ -272,6 +268,16 @@ impl FrontEndRun {
             })
             .collect()
     }
+}
+
+/// A robot's front end on one of its scans, masked with the detection discs: the
+/// scan's motion-source pose.
+fn front_end_pose(front_end: &mut Lodometry, record: &ScanRecord, discs: &[(f64, f64, f64)], sensor: &SensorConfig, has_odometry: bool) -> Pose2 {
+    let mut scan = record.prepare(sensor);
+    if !discs.is_empty() {
+        scan = scan.without_points_near(discs);
+    }
+    front_end.push(record.stamp_secs, has_odometry.then_some(record.odom), &scan)
 }
 
 /// One filter update: robot r's instance took its kept scan, with the beams on
@@ -784,13 +790,7 @@ impl TeamMapper {
                 // scan read then finds its pose computed ahead.)
                 debug_assert!(robot.front_end.is_some() || self.config.input.motion == MotionSource::Odometry, "scan {i} of robot {r} has no front end");
                 let pose = match &mut robot.front_end {
-                    Some(front_end) => {
-                        let mut scan = record.prepare(sensor);
-                        if !discs.is_empty() {
-                            scan = scan.without_points_near(&discs);
-                        }
-                        front_end.push(record.stamp_secs, robot.has_odometry.then_some(record.odom), &scan)
-                    }
+                    Some(front_end) => front_end_pose(front_end, record, &discs, sensor, robot.has_odometry),
                     None => record.odom,
                 };
                 (pose, discs)
