@@ -4,7 +4,8 @@
 
 Each log is mapped with `fleetslam map` (the default config unless --config); the
 table gives the relation errors beside raw odometry's, wall and CPU time, the
-real-time factor, the front end's time per scan and the filter's time per update.
+real-time factor, the front end's time per scan, the filter's time per update and
+loop closing's edges and time.
 Needs ../shared/datasets.
 """
 
@@ -56,8 +57,8 @@ def main() -> int:
     if args.config:
         extra += ["--config", str(args.config)]
     rows = []
-    print("| log | seed | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | peak RSS (MiB) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| log | seed | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | loop edges / matches, s | peak RSS (MiB) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, seed in itertools.product(args.logs, args.seeds):
         seed_args = ["--seed", str(seed)] if seed is not None else []
         r = run(name, args.output / (name if seed is None else f"{name}-seed{seed}"), extra + seed_args)
@@ -65,12 +66,14 @@ def main() -> int:
         s, o, t, c = r["slam"], r["odometry"], r["run"]["timings"], r["run"]["counts"]
         fe = r["run"].get("lodometry")
         front = f"{fe['ms_per_scan_mean']:.2f} / {fe['ms_per_scan_max']:.1f}" if fe else "-"
+        lc = r["run"].get("loops")
+        loops = f"{lc['loop_edges']} / {lc['matches_tried']}, {lc['secs']:.2f}" if lc else "-"
         print(
             f"| {name} | {r['run']['config']['filter']['seed']} | {r['run']['config']['filter']['particles']} "
             f"| {s['translation_mean_m']:.3f} ± {s['translation_std_m']:.3f} | {s['rotation_mean_deg']:.2f} ± {s['rotation_std_deg']:.2f} "
             f"| {o['translation_mean_m']:.2f} | {s['matched']}/{s['total']} | {c['scans_used']}/{c['scans_read']} "
             f"| {t['total_secs']:.1f} | {t['cpu_secs']:.1f} | {t['real_time_factor']:.1f} | {front} "
-            f"| {t['update_ms_mean']:.2f} / {t['update_ms_p99']:.2f} | {r['run']['peak_rss_bytes'] / 2**20:.0f} |",
+            f"| {t['update_ms_mean']:.2f} / {t['update_ms_p99']:.2f} | {loops} | {r['run']['peak_rss_bytes'] / 2**20:.0f} |",
             flush=True,
         )
     if args.json:

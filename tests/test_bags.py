@@ -317,15 +317,24 @@ def test_intel_bag_with_its_config_gives_the_engine_the_logs_inputs():
 
 @pytest.mark.parametrize("name", ["intel", "fr079"])
 def test_real_bag_with_its_config_maps_like_the_log(name, tmp_path):
-    # Intel: the engine's inputs are the log's (see above), and the outputs come out
-    # byte for byte the same (measured at seeds 1-3). fr079: the odometry poses its
-    # FLASER lines carry are not in the bag (interpolating /odom comes within 2.7 mm
-    # of them on average), so the runs differ a little: at seeds 1-3, 0.035 m against
-    # 0.034 m. Default config, seed 1, for both.
+    # Intel: the engine's inputs are the log's (see above), and the filter's outputs
+    # come out byte for byte the same (measured at seeds 1-3). Loop closing, whose
+    # correlative searches pick among grid cells, turns the headings' last-ulp
+    # differences into up to 0.4 mm, so Intel is compared with `[loops]` off. fr079:
+    # the odometry poses its FLASER lines carry are not in the bag (interpolating
+    # /odom comes within 2.7 mm of them on average), so the runs differ a little: at
+    # seeds 1-3, 0.035 m against 0.034 m. Default config, seed 1, for both.
     bag, clf, relations = real(name)
     errors = {}
-    for kind, path, extra in (("bag", bag, ["--config", str(CONFIGS / f"{name}-bag.toml")]), ("log", clf, [])):
-        assert main(["map", str(path), "-o", str(tmp_path / kind), "-q", *extra]) == 0
+    bag_config = (CONFIGS / f"{name}-bag.toml").read_text()
+    if name == "intel":
+        (tmp_path / "bag.toml").write_text(bag_config + "\n[loops]\nenabled = false\n")
+        (tmp_path / "log.toml").write_text("[loops]\nenabled = false\n")
+    else:
+        (tmp_path / "bag.toml").write_text(bag_config)
+        (tmp_path / "log.toml").write_text("")
+    for kind, path in (("bag", bag), ("log", clf)):
+        assert main(["map", str(path), "-o", str(tmp_path / kind), "-q", "--config", str(tmp_path / f"{kind}.toml")]) == 0
         errors[kind] = relation_error(tmp_path / kind / "trajectory.tum", relations)
     if name == "intel":
         assert (tmp_path / "bag" / "trajectory.tum").read_bytes() == (tmp_path / "log" / "trajectory.tum").read_bytes(), errors

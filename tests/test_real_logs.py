@@ -3,7 +3,8 @@
 Skips with a message where the folder is absent (a user's fresh machine). Each log is
 mapped once per session; the checks are that every relation matches a pose and that
 the filter is far better than raw odometry (README of the datasets: Intel 7.37 m,
-ACES 0.55 m, Freiburg 079 6.50 m, MIT CSAIL 1.68 m).
+ACES 0.55 m, Freiburg 079 6.50 m, MIT CSAIL 1.68 m), and that the default config beats
+the benchmark's published GMapping errors on every log.
 """
 
 from __future__ import annotations
@@ -96,6 +97,31 @@ def test_lodometry_is_below_raw_odometry(name, lodo_outputs):
     assert lodo.rotation_mean_deg < odom.rotation_mean_deg
 
 
+#: The benchmark's published GMapping (RBPF) mean translational errors (Kümmerle et
+#: al. 2009; ../shared/datasets/README.md).
+GMAPPING_M = {"intel": 0.070, "aces": 0.060, "fr079": 0.061, "mit-csail": 0.049}
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_default_config_beats_published_gmapping(name, outputs):
+    slam = evaluate_relations_files(outputs(name) / "trajectory.tum", DATASETS / f"{name}.relations")
+    run = json.loads((outputs(name) / "run.json").read_text())
+    print(f"{name}: {slam.summary()}; loops {run['loops']}")
+    assert slam.matched == slam.total
+    assert slam.translation_mean_m < GMAPPING_M[name], slam.summary()
+    assert run["loops"]["loop_edges"] > 0
+
+
+def test_loop_closing_mends_a_bad_seed(tmp_path):
+    """Seed 3 is one of the filter's bad Intel seeds: its early loops come out bent
+    (0.209 m without loop closing, `[loops] enabled = false`)."""
+    out = tmp_path / "intel-3"
+    assert main(["map", str(DATASETS / "intel.clf.gz"), "-o", str(out), "-q", "--seed", "3"]) == 0
+    slam = evaluate_relations_files(out / "trajectory.tum", DATASETS / "intel.relations")
+    print(f"intel (seed 3): {slam.summary()}")
+    assert slam.translation_mean_m < GMAPPING_M["intel"], slam.summary()
+
+
 @pytest.mark.parametrize("name", LOGS)
 def test_outputs_cover_every_scan(name, outputs):
     out = outputs(name)
@@ -110,8 +136,9 @@ REFINED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "refined.toml
 
 
 def test_refined_config_keeps_intel_straight_where_the_plain_filter_bends(tmp_path):
-    """Seed 3 is one of the plain filter's bad Intel seeds (0.209 m, bent early loops);
-    with `configs/refined.toml` it gives 0.038 m (README, Refinement)."""
+    """Seed 3 is one of the plain filter's bad Intel seeds (0.209 m, bent early loops,
+    without loop closing); with `configs/refined.toml` it gives 0.038 m before loop
+    closing (README, Refinement)."""
     out = tmp_path / "intel-refined"
     assert main(["map", str(DATASETS / "intel.clf.gz"), "-o", str(out), "-q", "--seed", "3",
                  "--config", str(REFINED_CONFIG)]) == 0

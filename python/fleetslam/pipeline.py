@@ -88,6 +88,7 @@ LODOMETRY_ONLY = {
     "input": {"motion": "lodometry"},
     "filter": {"particles": 1},
     "refine": {"enabled": False},
+    "loops": {"enabled": False},
     "motion": {
         "translation_noise_per_m": 0.0,
         "translation_noise_per_rad": 0.0,
@@ -142,6 +143,16 @@ def run_map(
         interrupted = True
     finally:
         bar.close()
+    # Close the path's loops (`[loops]`), on what was read even after Ctrl-C.
+    loops = None
+    try:
+        loops = mapper.close_loops()
+        if live is not None and loops is not None:
+            from fleetslam.viz.live import log_single
+
+            log_single(live, mapper, Path(log_path).stem, force_map=True)
+    except KeyboardInterrupt:
+        interrupted = True
     t_mapped = time.perf_counter()
 
     # Write what the filter holds: trajectory, map, picture.
@@ -197,6 +208,7 @@ def run_map(
         "timings": run_timings(t_start, t_read, t_mapped, t_written, cpu_start, data_secs, update_secs),
         "grid": stats["grid"],
         "lodometry": front_end,
+        "loops": loops,
         "peak_rss_bytes": peak_rss_bytes(),
         "outputs": outputs,
     }

@@ -250,6 +250,20 @@ impl PyMapper {
         self.inner.done()
     }
 
+    /// Closes the loops of the best particle's path (GIL released; `[loops]`): the
+    /// trajectory and the map are then the closed path's, until more scans are read.
+    /// A dict of counts and seconds, or None when `[loops] enabled` is off.
+    fn close_loops<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let inner = &mut self.inner;
+        let Some(l) = py.allow_threads(|| inner.close_loops()) else { return Ok(None) };
+        let d = PyDict::new_bound(py);
+        d.set_item("keyframes", l.keyframes)?;
+        d.set_item("matches_tried", l.matches_tried)?;
+        d.set_item("loop_edges", l.loop_edges)?;
+        d.set_item("secs", l.secs)?;
+        Ok(Some(d))
+    }
+
     fn __len__(&self) -> usize {
         self.inner.len()
     }

@@ -28,8 +28,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     while !mapper.done() {
         mapper.step(1000);
     }
+    let loops = mapper.close_loops();
     let stats = mapper.stats();
     let wall = t0.elapsed().as_secs_f64();
+    if let Some(l) = loops {
+        eprintln!("loops: {} keyframes, {} matches tried, {} edges, {:.2}s", l.keyframes, l.matches_tried, l.loop_edges, l.secs);
+    }
     let traj = mapper.trajectory();
     let mut f = std::io::BufWriter::new(std::fs::File::create(&args[2])?);
     for (r, p) in mapper.records().iter().zip(&traj) {

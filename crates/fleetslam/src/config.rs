@@ -17,6 +17,7 @@ pub struct Config {
     pub motion: MotionConfig,
     pub sensor: SensorConfig,
     pub refine: RefineConfig,
+    pub loops: LoopsConfig,
     pub grid: GridConfig,
     pub filter: FilterConfig,
     pub team: TeamConfig,
@@ -31,6 +32,7 @@ impl Default for Config {
             motion: MotionConfig::default(),
             sensor: SensorConfig::default(),
             refine: RefineConfig::default(),
+            loops: LoopsConfig::default(),
             grid: GridConfig::default(),
             filter: FilterConfig::default(),
             team: TeamConfig::default(),
@@ -164,6 +166,39 @@ impl Config {
         }
         if self.refine.halvings > 10 {
             return bad("refine", "halvings", "must be at most 10");
+        }
+        for (field, v) in [
+            ("keyframe_spacing_m", self.loops.keyframe_spacing_m),
+            ("min_separation_s", self.loops.min_separation_s),
+            ("min_travel_m", self.loops.min_travel_m),
+            ("submap_span_m", self.loops.submap_span_m),
+            ("sequence_sigma_m", self.loops.sequence_sigma_m),
+            ("sequence_sigma_rad", self.loops.sequence_sigma_rad),
+        ] {
+            if !non_negative(v) {
+                return bad("loops", field, "must be a finite number >= 0");
+            }
+        }
+        if !non_negative(self.loops.max_distance_m) || self.loops.max_distance_m > 20.0 {
+            return bad("loops", "max_distance_m", "must be in [0, 20] metres");
+        }
+        if !non_negative(self.loops.window_m) || self.loops.window_m > 5.0 {
+            return bad("loops", "window_m", "must be in [0, 5] metres");
+        }
+        if !non_negative(self.loops.window_rad) || self.loops.window_rad > 1.0 {
+            return bad("loops", "window_rad", "must be in [0, 1] radians");
+        }
+        if !(self.loops.min_quality >= 0.0 && self.loops.min_quality <= 1.0) {
+            return bad("loops", "min_quality", "must be in [0, 1]");
+        }
+        if !positive(self.loops.match_points) {
+            return bad("loops", "match_points", "must be > 0");
+        }
+        if self.loops.iterations > 100 {
+            return bad("loops", "iterations", "must be at most 100");
+        }
+        if self.loops.passes > 10 {
+            return bad("loops", "passes", "must be at most 10");
         }
         if let Err(message) = self.lodometry.validate() {
             return Err(ConfigError::Section { source_name: source_name.to_string(), section: "lodometry", message });
@@ -413,6 +448,66 @@ pub struct RefineConfig {
 impl Default for RefineConfig {
     fn default() -> Self {
         RefineConfig { enabled: false, linear_step_m: 0.02, angular_step_rad: 0.01, halvings: 1, max_evaluations: 20, prior_scale: 0.1, acausal: false }
+    }
+}
+
+/// Loop closing after the run (beyond the paper): a pose graph over the best
+/// particle's path, with an edge wherever a scan matches the map its path drew
+/// long before nearby, solved by Gauss-Newton (see `loops.rs`). The trajectory and
+/// the map written are then the closed path's. `fleetslam team` does not use it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopsConfig {
+    pub enabled: bool,
+    /// One graph node per this much travel (or 0.5 rad of turn) along the path.
+    pub keyframe_spacing_m: f64,
+    /// A node is matched against the path's map around an earlier node at least this
+    /// much earlier, this much farther back along the path, and within
+    /// `max_distance_m` of it where the path has them.
+    pub min_separation_s: f64,
+    pub min_travel_m: f64,
+    pub max_distance_m: f64,
+    /// The earlier node's map: the path's scans within this much travel of it.
+    pub submap_span_m: f64,
+    /// Half-widths of the match's search around where the path has the node.
+    pub window_m: f64,
+    pub window_rad: f64,
+    /// Fraction of the scan's end points within the front end's
+    /// `inlier_distance_m` of that map for the match to make an edge.
+    pub min_quality: f64,
+    /// A match's information is that of this many independent end points (its end
+    /// points' errors are not independent).
+    pub match_points: f64,
+    /// Standard deviation of the path's own motion between two nodes, per metre
+    /// travelled (and 0.01 m, 0.002 rad at least).
+    pub sequence_sigma_m: f64,
+    pub sequence_sigma_rad: f64,
+    /// Gauss-Newton iterations per pass.
+    pub iterations: u32,
+    /// Rounds of matching and solving: each looks for loops on the path as the last
+    /// left it, so a loop that came back too far off for the first is closed by the
+    /// next (and a failed match is tried again).
+    pub passes: u32,
+}
+
+impl Default for LoopsConfig {
+    fn default() -> Self {
+        LoopsConfig {
+            enabled: true,
+            keyframe_spacing_m: 0.5,
+            min_separation_s: 30.0,
+            min_travel_m: 10.0,
+            max_distance_m: 2.0,
+            submap_span_m: 3.0,
+            window_m: 1.5,
+            window_rad: 0.1,
+            min_quality: 0.8,
+            match_points: 20.0,
+            sequence_sigma_m: 0.02,
+            sequence_sigma_rad: 0.005,
+            iterations: 10,
+            passes: 2,
+        }
     }
 }
 

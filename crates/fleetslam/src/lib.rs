@@ -8,6 +8,7 @@ pub mod frontend;
 pub mod geometry;
 pub mod grid;
 pub mod io;
+pub mod loops;
 pub mod models;
 pub mod sim;
 pub mod slam;

@@ -7,7 +7,8 @@
 
 use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
-use crate::frontend::{Lodometry, LodometryStats};
+use crate::frontend::{select_points, Lodometry, LodometryStats};
+use crate::loops::{close_loops, LoopStats, PathScan};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, LaserScan, ParseError};
@@ -108,6 +109,9 @@ pub struct SingleRobotMapper {
     /// The log's detections of other robots (stamp, pose in this robot's frame): they
     /// mask the other robots out of this robot's scans (`[team] detection_mask_s`).
     seen: Vec<(f64, Pose2)>,
+    /// The best particle's path after loop closing (`close_loops`), until more
+    /// scans are read.
+    closed: Option<Vec<(u32, Pose2)>>,
 }
 
 impl SingleRobotMapper {
@@ -139,6 +143,7 @@ impl SingleRobotMapper {
             update_secs: Vec::new(),
             drawn: std::sync::Mutex::new(None),
             seen: Vec::new(),
+            closed: None,
         }
     }
 
@@ -169,6 +174,9 @@ impl SingleRobotMapper {
     pub fn step(&mut self, max_scans: usize) -> usize {
         let end = (self.next + max_scans).min(self.records.len());
         let start = self.next;
+        if end > start {
+            self.closed = None;
+        }
         let SingleRobotMapper { config, records, filter, lodometry, has_odometry, motion_poses, last_used, update_secs, seen, .. } = self;
         let (config, records, seen, has_odometry) = (&*config, &*records, &*seen, *has_odometry);
         let mut taker = Taker { config, records, seen, filter, motion_poses, last_used, update_secs };
@@ -251,10 +259,17 @@ impl SingleRobotMapper {
     /// trace whole beams, else drawn anew along its path (`[grid] particle_free_m`;
     /// kept between calls, see `DrawnMap`).
     pub fn best_map(&self) -> TiledGrid {
+        let grid = &self.config.grid;
+        if let Some(path) = &self.closed {
+            let mut map = TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
+            for &(tag, pose) in path {
+                integrate_scan(&mut map, grid, &pose, &self.prepare(tag as usize));
+            }
+            return map;
+        }
         if self.config.grid.particle_free_m.is_infinite() {
             return self.filter.best().map.clone();
         }
-        let grid = &self.config.grid;
         let empty = || TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
         let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
         let map = drawn.get_or_insert_with(|| DrawnMap::new(empty())).catch_up(
@@ -271,7 +286,38 @@ impl SingleRobotMapper {
         self.filter.grid_memory()
     }
 
+    /// Closes the loops of the best particle's path so far (`[loops]`, see
+    /// `loops.rs`): the trajectory and the map are then the closed path's, until
+    /// more scans are read. None if `[loops] enabled` is off.
+    pub fn close_loops(&mut self) -> Option<LoopStats> {
+        if !self.config.loops.enabled {
+            return None;
+        }
+        let path = self.filter_path();
+        let points: Vec<Vec<(f64, f64)>> =
+            path.iter().map(|&(tag, _)| select_points(&self.prepare(tag as usize), &self.config.lodometry)).collect();
+        let scans: Vec<PathScan> = path
+            .iter()
+            .zip(&points)
+            .map(|(&(tag, pose), points)| PathScan {
+                world_from_robot: pose,
+                stamp_secs: self.records[tag as usize].stamp_secs,
+                points_in_robot: points,
+            })
+            .collect();
+        let (poses, stats) = close_loops(&scans, &self.config.lodometry, &self.config.loops, self.config.filter.parallel);
+        self.closed = Some(path.iter().zip(poses).map(|(&(tag, _), pose)| (tag, pose)).collect());
+        Some(stats)
+    }
+
     fn best_path(&self) -> Vec<(u32, Pose2)> {
+        match &self.closed {
+            Some(path) => path.clone(),
+            None => self.filter_path(),
+        }
+    }
+
+    fn filter_path(&self) -> Vec<(u32, Pose2)> {
         self.filter.best().instances.first().map(|r| PathNode::path(&r.path)).unwrap_or_default()
     }
 
@@ -457,6 +503,28 @@ mod tests {
         let mut once = SingleRobotMapper::from_records(corridor_records(), config);
         once.step(1000);
         assert_eq!(along.best_map().to_dense(), once.best_map().to_dense());
+    }
+
+    #[test]
+    fn closed_loops_hold_until_more_scans_are_read() {
+        // A corridor has no loop: closing leaves path and map as the filter has them
+        // (the map drawn anew along the path), and reading on goes back to the filter.
+        let mut config = Config::default();
+        config.filter.particles = 8;
+        let mut mapper = SingleRobotMapper::from_records(corridor_records(), config.clone());
+        mapper.step(25);
+        let (path, map) = (mapper.trajectory(), mapper.best_map().to_dense());
+        let stats = mapper.close_loops().expect("[loops] is on by default");
+        assert_eq!(stats.loop_edges, 0);
+        assert_eq!(mapper.trajectory(), path);
+        assert_eq!(mapper.best_map().to_dense(), map);
+        mapper.step(1000);
+        assert!(mapper.closed.is_none());
+        assert_eq!(mapper.trajectory().len(), corridor_records().len());
+        config.loops.enabled = false;
+        let mut off = SingleRobotMapper::from_records(corridor_records(), config);
+        off.step(1000);
+        assert!(off.close_loops().is_none());
     }
 
     #[test]

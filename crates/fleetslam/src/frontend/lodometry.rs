@@ -416,7 +416,7 @@ pub fn select_points(scan: &PreparedScan, config: &LodometryConfig) -> Vec<(f64,
 }
 
 /// At most `max` points, evenly spread over the input.
-fn every_nth(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+pub(crate) fn every_nth(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
     if points.len() <= max || max == 0 {
         return points.to_vec();
     }

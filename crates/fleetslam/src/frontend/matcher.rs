@@ -187,7 +187,6 @@ pub fn refine(
     config: &LodometryConfig,
 ) -> Pose2 {
     let scale = config.refine_residual_scale_m;
-    let inv_scale2 = 1.0 / (scale * scale);
     let prior_t = 1.0 / (config.prior_translation_sigma_m * config.prior_translation_sigma_m);
     let prior_r = 1.0 / (config.prior_rotation_sigma_rad * config.prior_rotation_sigma_rad);
     // A trust region: one step never moves more than a cell or a search step, so a
@@ -196,38 +195,7 @@ pub fn refine(
     let max_step_rad = config.search_angle_step_rad;
     let mut pose = *start;
     for _ in 0..config.refine_iterations {
-        let mut hessian = [[0.0f64; 3]; 3];
-        let mut gradient = [0.0f64; 3];
-        let (s, c) = pose.theta.sin_cos();
-        let mut add = |j: [f64; 3], r: f64, weight: f64| {
-            for a in 0..3 {
-                gradient[a] += weight * j[a] * r;
-                for b in 0..3 {
-                    hessian[a][b] += weight * j[a] * j[b];
-                }
-            }
-        };
-        let mut used = 0usize;
-        for &(px, py) in points_in_robot {
-            let (lx, ly) = (c * px - s * py, s * px + c * py);
-            let (wx, wy) = (pose.x + lx, pose.y + ly);
-            let Some(e) = field.nearest_at(wx, wy) else { continue };
-            used += 1;
-            // d(world point)/dθ = (-ly, lx).
-            if e.normal_x == 0.0 && e.normal_y == 0.0 {
-                let (rx, ry) = (wx - e.x_m, wy - e.y_m);
-                let weight = huber_weight(rx.hypot(ry), scale) * inv_scale2;
-                add([1.0, 0.0, -ly], rx, weight);
-                add([0.0, 1.0, lx], ry, weight);
-            } else {
-                let r = e.normal_x * (wx - e.x_m) + e.normal_y * (wy - e.y_m);
-                let weight = huber_weight(r.abs(), scale) * inv_scale2;
-                add([e.normal_x, e.normal_y, -e.normal_x * ly + e.normal_y * lx], r, weight);
-            }
-        }
-        if used == 0 {
-            break;
-        }
+        let Some((mut hessian, mut gradient)) = normal_equations(field, points_in_robot, &pose, scale) else { break };
         let (ex, ey, et) = (pose.x - predicted.x, pose.y - predicted.y, normalize_angle(pose.theta - predicted.theta));
         hessian[0][0] += prior_t;
         hessian[1][1] += prior_t;
@@ -245,6 +213,51 @@ pub fn refine(
         }
     }
     pose
+}
+
+/// The Gauss-Newton normal equations (J^T W J, J^T W r) of the point-to-line
+/// residuals of `points_in_robot` at `world_from_robot` against the field's nearest
+/// surface elements (Huber weights at `scale`, over scale²); None if no point has
+/// an element within reach. Its matrix is also the match's information: large
+/// across walls, small along a corridor.
+pub fn normal_equations(
+    field: &SurfaceField,
+    points_in_robot: &[(f64, f64)],
+    world_from_robot: &Pose2,
+    scale: f64,
+) -> Option<([[f64; 3]; 3], [f64; 3])> {
+    let inv_scale2 = 1.0 / (scale * scale);
+    let mut hessian = [[0.0f64; 3]; 3];
+    let mut gradient = [0.0f64; 3];
+    let pose = world_from_robot;
+    let (s, c) = pose.theta.sin_cos();
+    let mut add = |j: [f64; 3], r: f64, weight: f64| {
+        for a in 0..3 {
+            gradient[a] += weight * j[a] * r;
+            for b in 0..3 {
+                hessian[a][b] += weight * j[a] * j[b];
+            }
+        }
+    };
+    let mut used = 0usize;
+    for &(px, py) in points_in_robot {
+        let (lx, ly) = (c * px - s * py, s * px + c * py);
+        let (wx, wy) = (pose.x + lx, pose.y + ly);
+        let Some(e) = field.nearest_at(wx, wy) else { continue };
+        used += 1;
+        // d(world point)/dθ = (-ly, lx).
+        if e.normal_x == 0.0 && e.normal_y == 0.0 {
+            let (rx, ry) = (wx - e.x_m, wy - e.y_m);
+            let weight = huber_weight(rx.hypot(ry), scale) * inv_scale2;
+            add([1.0, 0.0, -ly], rx, weight);
+            add([0.0, 1.0, lx], ry, weight);
+        } else {
+            let r = e.normal_x * (wx - e.x_m) + e.normal_y * (wy - e.y_m);
+            let weight = huber_weight(r.abs(), scale) * inv_scale2;
+            add([e.normal_x, e.normal_y, -e.normal_x * ly + e.normal_y * lx], r, weight);
+        }
+    }
+    (used > 0).then_some((hessian, gradient))
 }
 
 /// Fraction of end points within `inlier_distance_m` of the map's surface, and
@@ -280,7 +293,7 @@ fn huber_weight(residual_abs: f64, threshold: f64) -> f64 {
 
 /// Solves a 3x3 linear system (symmetric positive definite here) by Cramer's rule;
 /// None if it is singular.
-fn solve3(a: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
+pub(crate) fn solve3(a: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
     let det = |m: &[[f64; 3]; 3]| {
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])

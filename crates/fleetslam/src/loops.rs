@@ -1,0 +1,684 @@
+//! Loop closing after the run (beyond the paper): a pose graph over the best
+//! particle's path.
+//!
+//! The filter closes a loop only where one of its particles drifted as the robot
+//! did; with tens of particles and a loop of a hundred metres it often has none
+//! within the sensor model's reach, and the path comes back a metre or so beside
+//! itself (ACES's outer loop, in every seed). Here the path's nodes, one per
+//! `keyframe_spacing_m` of travel, are tied to each other by the path's own motion,
+//! and each node that comes back near an earlier one (`max_distance_m`, after
+//! `min_separation_s` and `min_travel_m`) is matched, by the front end's
+//! correlative search and point-to-line refinement, against the map the path drew
+//! around the earlier node. Every good match (`min_quality`) is an edge whose
+//! information is the match's own (small along a corridor); Gauss-Newton with a
+//! Cauchy kernel on the loop edges then moves the nodes, and every pose of the path
+//! moves with the nodes on either side of it.
+
+use crate::config::LoopsConfig;
+use crate::frontend::field::SurfaceField;
+use crate::frontend::matcher::{correlative_search, match_scan, normal_equations, SearchWindow};
+use crate::frontend::lodometry::every_nth;
+use crate::frontend::LodometryConfig;
+use crate::geometry::{normalize_angle, Pose2};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// One pose of the path, with what its scan saw.
+#[derive(Clone, Copy, Debug)]
+pub struct PathScan<'a> {
+    pub world_from_robot: Pose2,
+    pub stamp_secs: f64,
+    /// End points in the robot frame (the front end's selection, `select_points`).
+    pub points_in_robot: &'a [(f64, f64)],
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopStats {
+    pub keyframes: usize,
+    /// Nodes matched against an earlier node's map.
+    pub matches_tried: usize,
+    pub loop_edges: usize,
+    pub secs: f64,
+}
+
+type Mat3 = [[f64; 3]; 3];
+const ZERO3: Mat3 = [[0.0; 3]; 3];
+
+/// `z` is node b's pose in node a's frame; `info` weighs the residual
+/// (R_aᵀ(t_b − t_a) − z_t, θ_b − θ_a − z_θ).
+#[derive(Clone, Copy, Debug)]
+struct Edge {
+    a: usize,
+    b: usize,
+    z: Pose2,
+    info: Mat3,
+    robust: bool,
+}
+
+/// Squared Cauchy scale of a loop edge's weighted residual.
+const CAUCHY_SCALE2: f64 = 9.0;
+/// Points of the later scan farther than this from it are left out of its match
+/// (the earlier node's map is drawn this far around the later node, plus the window).
+const MATCH_RANGE_M: f64 = 8.0;
+/// Points that drive the correlative search (the refinement takes them all).
+const SEARCH_POINTS: usize = 150;
+/// Every this many scans of the span around the earlier node draw its map.
+const SUBMAP_STEP: usize = 4;
+/// Conjugate-gradient iterations per Gauss-Newton step: an inexact step, which the
+/// next one corrects (at most 100 cost 0.05 s on Intel's 1217 nodes; 500, 0.23 s, for
+/// the same relation errors).
+const CG_ITERATIONS: usize = 100;
+/// A failed match is tried again once one of its nodes has moved this much.
+const RETRY_AFTER_M: f64 = 0.25;
+/// The coarse search's cells; the fine search then covers one coarse cell.
+const COARSE_RESOLUTION_M: f64 = 0.15;
+/// The coarse search's heading step; the fine search then covers one step.
+const COARSE_ANGLE_STEP_RAD: f64 = 0.02;
+
+/// The path's poses after loop closing, one per entry of `path`. With `parallel`
+/// the matches run side by side (rayon), with the same results.
+pub fn close_loops(
+    path: &[PathScan],
+    lodometry: &LodometryConfig,
+    config: &LoopsConfig,
+    parallel: bool,
+) -> (Vec<Pose2>, LoopStats) {
+    let started = Instant::now();
+    let n = path.len();
+    let poses: Vec<Pose2> = path.iter().map(|p| p.world_from_robot).collect();
+    if n < 3 {
+        return (poses, LoopStats::default());
+    }
+    let mut travel = vec![0.0f64; n];
+    for i in 1..n {
+        travel[i] = travel[i - 1] + poses[i - 1].between(&poses[i]).translation_norm();
+    }
+    let mut keys = vec![0usize];
+    for i in 1..n {
+        let d = poses[*keys.last().unwrap_or(&0)].between(&poses[i]);
+        if d.translation_norm() >= config.keyframe_spacing_m || d.theta.abs() >= 0.5 || i == n - 1 {
+            keys.push(i);
+        }
+    }
+
+    let mut sequence = Vec::with_capacity(keys.len());
+    for k in 1..keys.len() {
+        let z = poses[keys[k - 1]].between(&poses[keys[k]]);
+        let d = z.translation_norm();
+        let sigma_t = 0.01 + config.sequence_sigma_m * d;
+        let sigma_r = 0.002 + config.sequence_sigma_rad * d + 0.01 * z.theta.abs();
+        let mut info = ZERO3;
+        info[0][0] = 1.0 / (sigma_t * sigma_t);
+        info[1][1] = info[0][0];
+        info[2][2] = 1.0 / (sigma_r * sigma_r);
+        sequence.push(Edge { a: k - 1, b: k, z, info, robust: false });
+    }
+
+    // Each pass looks for loops on the path as the last one left it (the first, on
+    // the filter's): nodes it brought close enough get matched too, and a node
+    // whose match failed is tried again from where its node is now.
+    let old: Vec<Pose2> = keys.iter().map(|&i| poses[i]).collect();
+    let mut current = poses.clone();
+    let mut loops: Vec<Edge> = Vec::new();
+    let mut stats = LoopStats { keyframes: keys.len(), ..LoopStats::default() };
+    // A node with a loop edge is done; one whose match failed is tried again only
+    // with another earlier node, or once either node has moved.
+    let mut linked = vec![false; keys.len()];
+    let mut failed: Vec<Option<(usize, Pose2, Pose2)>> = vec![None; keys.len()];
+    let moved = |then: &Pose2, now: &Pose2| (then.x - now.x).hypot(then.y - now.y) > RETRY_AFTER_M;
+    for _ in 0..config.passes {
+        let candidates: Vec<(usize, usize)> = candidates(path, &current, &travel, &keys, config)
+            .into_iter()
+            .filter(|&(ka, kb)| {
+                !linked[kb]
+                    && failed[kb].is_none_or(|(a, pa, pb)| {
+                        a != ka || moved(&pa, &current[keys[ka]]) || moved(&pb, &current[keys[kb]])
+                    })
+            })
+            .collect();
+        if candidates.is_empty() {
+            break;
+        }
+        let try_match = |&(ka, kb): &(usize, usize)| {
+            match_node(path, &current, &travel, keys[ka], keys[kb], lodometry, config)
+                .map(|(z, info)| Edge { a: ka, b: kb, z, info, robust: true })
+        };
+        let matched: Vec<Option<Edge>> =
+            if parallel { candidates.par_iter().map(try_match).collect() } else { candidates.iter().map(try_match).collect() };
+        stats.matches_tried += candidates.len();
+        let before = loops.len();
+        for (&(ka, kb), edge) in candidates.iter().zip(matched) {
+            match edge {
+                Some(edge) => {
+                    linked[kb] = true;
+                    loops.push(edge);
+                }
+                None => failed[kb] = Some((ka, current[keys[ka]], current[keys[kb]])),
+            }
+        }
+        if loops.len() == before {
+            break;
+        }
+        let mut nodes: Vec<Pose2> = keys.iter().map(|&i| current[i]).collect();
+        let edges: Vec<Edge> = sequence.iter().chain(&loops).copied().collect();
+        for _ in 0..config.iterations {
+            let Some(step) = gauss_newton_step(&nodes, &edges) else { break };
+            let mut largest = 0.0f64;
+            for (node, dx) in nodes.iter_mut().zip(&step) {
+                *node = Pose2::new(node.x + dx[0], node.y + dx[1], node.theta + dx[2]);
+                largest = largest.max(dx[0].abs()).max(dx[1].abs()).max(dx[2].abs());
+            }
+            if largest < 1e-4 {
+                break;
+            }
+        }
+        current = move_with_nodes(&poses, &travel, &keys, &old, &nodes);
+    }
+    stats.loop_edges = loops.len();
+    stats.secs = started.elapsed().as_secs_f64();
+    (current, stats)
+}
+
+/// For every other node, its nearest earlier node that is far enough back, in time
+/// and travel, and within reach where `poses` has them (every node costs more time
+/// and closes the loops no better); looked up in square buckets as wide as the
+/// reach. Pairs of indices into `keys`.
+fn candidates(path: &[PathScan], poses: &[Pose2], travel: &[f64], keys: &[usize], config: &LoopsConfig) -> Vec<(usize, usize)> {
+    let cell = config.max_distance_m.max(0.5);
+    let bucket = |p: &Pose2| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
+    let mut buckets: std::collections::HashMap<(i64, i64), Vec<usize>> = std::collections::HashMap::new();
+    for (ka, &a) in keys.iter().enumerate() {
+        buckets.entry(bucket(&poses[a])).or_default().push(ka);
+    }
+    (0..keys.len())
+        .step_by(2)
+        .filter_map(|kb| {
+            let (b, pb) = (keys[kb], poses[keys[kb]]);
+            let (cx, cy) = bucket(&pb);
+            let mut best: Option<(f64, usize)> = None;
+            for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
+                for &ka in buckets.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v.as_slice()) {
+                    let a = keys[ka];
+                    if ka >= kb
+                        || path[b].stamp_secs - path[a].stamp_secs < config.min_separation_s
+                        || travel[b] - travel[a] < config.min_travel_m
+                    {
+                        continue;
+                    }
+                    let d = (poses[a].x - pb.x).hypot(poses[a].y - pb.y);
+                    if d <= config.max_distance_m && best.is_none_or(|(bd, bka)| (d, ka) < (bd, bka)) {
+                        best = Some((d, ka));
+                    }
+                }
+            }
+            best.map(|(_, ka)| (ka, kb))
+        })
+        .collect()
+}
+
+/// Every pose of the path moved with the correction (new · old⁻¹) of the nodes on
+/// either side of it, blended by travel.
+fn move_with_nodes(poses: &[Pose2], travel: &[f64], keys: &[usize], old: &[Pose2], nodes: &[Pose2]) -> Vec<Pose2> {
+    let corrections: Vec<Pose2> = nodes.iter().zip(old).map(|(new, old)| *new * old.inverse()).collect();
+    let mut out = Vec::with_capacity(poses.len());
+    let mut k = 0;
+    for i in 0..poses.len() {
+        while k + 1 < keys.len() && keys[k + 1] <= i {
+            k += 1;
+        }
+        let correction = if k + 1 < keys.len() {
+            let (i0, i1) = (keys[k], keys[k + 1]);
+            let span = travel[i1] - travel[i0];
+            let f = if span > 1e-9 { (travel[i] - travel[i0]) / span } else { (i - i0) as f64 / (i1 - i0) as f64 };
+            blend(&corrections[k], &corrections[k + 1], f)
+        } else {
+            corrections[k]
+        };
+        out.push(correction * poses[i]);
+    }
+    out
+}
+
+/// (1 − f)·a + f·b, component by component (the angle along the shorter way).
+fn blend(a: &Pose2, b: &Pose2, f: f64) -> Pose2 {
+    Pose2::new(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.theta + f * normalize_angle(b.theta - a.theta))
+}
+
+/// Matches node b's scan against the path's map around node a: node b's pose in
+/// node a's frame and its information, if the match is good.
+fn match_node(
+    path: &[PathScan],
+    poses: &[Pose2],
+    travel: &[f64],
+    a: usize,
+    b: usize,
+    lodometry: &LodometryConfig,
+    config: &LoopsConfig,
+) -> Option<(Pose2, Mat3)> {
+    let predicted = poses[b];
+    let points: Vec<(f64, f64)> =
+        path[b].points_in_robot.iter().copied().filter(|p| p.0.hypot(p.1) <= MATCH_RANGE_M).collect();
+    if points.len() < lodometry.min_match_points {
+        return None;
+    }
+    let search_points = every_nth(&points, SEARCH_POINTS);
+    let from = travel.partition_point(|&t| t < travel[a] - config.submap_span_m);
+    let to = travel.partition_point(|&t| t <= travel[a] + config.submap_span_m);
+    let reach = MATCH_RANGE_M + config.window_m + 1.0;
+    // Every SUBMAP_STEP-th scan of the span: neighbours overlap almost entirely.
+    let scans: Vec<Vec<(f64, f64)>> = (from..to)
+        .step_by(SUBMAP_STEP)
+        .map(|i| {
+            let to_world = poses[i].transform();
+            path[i]
+                .points_in_robot
+                .iter()
+                .map(|&(x, y)| to_world.apply(x, y))
+                .filter(|&(x, y)| (x - predicted.x).abs() <= reach && (y - predicted.y).abs() <= reach)
+                .collect()
+        })
+        .collect();
+    let bounds = |points: &mut dyn Iterator<Item = (f64, f64)>| {
+        points.fold((predicted.x, predicted.y, predicted.x, predicted.y), |(x0, y0, x1, y1), (x, y)| {
+            (x0.min(x), y0.min(y), x1.max(x), y1.max(y))
+        })
+    };
+    // A field over `area` and `pad` around it, drawn with the span's points there.
+    let draw = |resolution_m: f64, max_distance_m: f64, sigma_m: f64, area: (f64, f64, f64, f64), pad: f64| {
+        let (x0, y0, x1, y1) = (area.0 - pad, area.1 - pad, area.2 + pad, area.3 + pad);
+        let mut field = SurfaceField::new(resolution_m, max_distance_m, sigma_m);
+        field.reset(x0, y0, x1, y1);
+        let inside = |&(x, y): &(f64, f64)| x >= x0 && x <= x1 && y >= y0 && y <= y1;
+        for scan in &scans {
+            let kept: Vec<(f64, f64)> = scan.iter().copied().filter(inside).collect();
+            field.stamp_polyline(&kept, lodometry.segment_max_gap_m);
+        }
+        field
+    };
+    // Priors as wide as the window: where the path has the node is in doubt, but
+    // of poses that fit alike (along a corridor) the nearest wins.
+    let mut search = lodometry.clone();
+    search.prior_translation_sigma_m = config.window_m.max(0.1);
+    search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
+    // The search reads each end point's whole window: room for it around the map.
+    let area = bounds(&mut scans.iter().flatten().copied());
+    let coarse_distance = 2.0 * COARSE_RESOLUTION_M;
+    let coarse = draw(COARSE_RESOLUTION_M, coarse_distance, COARSE_RESOLUTION_M, area, config.window_m + coarse_distance + COARSE_RESOLUTION_M);
+    let window = SearchWindow { linear_m: config.window_m, angular_rad: config.window_rad };
+    let coarse_search = LodometryConfig { search_angle_step_rad: COARSE_ANGLE_STEP_RAD, ..search.clone() };
+    let (found, _, at_edge) = correlative_search(&coarse, &search_points, &predicted, window, &coarse_search);
+    if at_edge {
+        return None;
+    }
+    // The fine field only where the scan's end points fall near the coarse pose.
+    let near = SearchWindow { linear_m: COARSE_RESOLUTION_M, angular_rad: COARSE_ANGLE_STEP_RAD };
+    let to_world = found.transform();
+    let area = bounds(&mut points.iter().map(|&(x, y)| to_world.apply(x, y)));
+    let fine_distance = lodometry.field_max_distance_m;
+    let pad = near.linear_m + near.angular_rad * MATCH_RANGE_M + fine_distance + lodometry.resolution_m;
+    let fine = draw(lodometry.resolution_m, fine_distance, lodometry.score_sigma_m, area, pad);
+    let result = match_scan(&fine, &points, &search_points, &found, near, &search);
+    if result.quality < config.min_quality {
+        return None;
+    }
+    let matched = result.world_from_robot;
+    let (hessian, _) = normal_equations(&fine, &points, &matched, lodometry.refine_residual_scale_m)?;
+    // The match's information about node b's world pose, as information about the
+    // edge's residual, which is expressed in node a's frame.
+    let scale = config.match_points / points.len() as f64;
+    let (s, c) = poses[a].theta.sin_cos();
+    let rot = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
+    let mut info = mul(&mul(&rot, &hessian), &transpose(&rot));
+    for row in info.iter_mut() {
+        for v in row.iter_mut() {
+            *v *= scale;
+        }
+    }
+    Some((poses[a].between(&matched), info))
+}
+
+/// One Gauss-Newton step for all nodes (node 0 held), or None if the system is
+/// singular.
+fn gauss_newton_step(nodes: &[Pose2], edges: &[Edge]) -> Option<Vec<[f64; 3]>> {
+    let k = nodes.len();
+    let mut diag = vec![ZERO3; k];
+    let mut upper = vec![ZERO3; k];
+    let mut others: Vec<(usize, usize, Mat3)> = Vec::new();
+    let mut rhs = vec![[0.0f64; 3]; k];
+    for e in edges {
+        let (pa, pb) = (&nodes[e.a], &nodes[e.b]);
+        let (s, c) = pa.theta.sin_cos();
+        let (dx, dy) = (pb.x - pa.x, pb.y - pa.y);
+        let r = [c * dx + s * dy - e.z.x, -s * dx + c * dy - e.z.y, normalize_angle(pb.theta - pa.theta - e.z.theta)];
+        let ja = [[-c, -s, -s * dx + c * dy], [s, -c, -c * dx - s * dy], [0.0, 0.0, -1.0]];
+        let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
+        let mut info = e.info;
+        if e.robust {
+            let chi2 = dot(&r, &mat_vec(&info, &r));
+            let w = 1.0 / (1.0 + chi2 / CAUCHY_SCALE2);
+            for row in info.iter_mut() {
+                for v in row.iter_mut() {
+                    *v *= w;
+                }
+            }
+        }
+        let (jat_o, jbt_o) = (mul(&transpose(&ja), &info), mul(&transpose(&jb), &info));
+        add_to(&mut diag[e.a], &mul(&jat_o, &ja));
+        add_to(&mut diag[e.b], &mul(&jbt_o, &jb));
+        let off = mul(&jat_o, &jb);
+        let (ga, gb) = (mat_vec(&jat_o, &r), mat_vec(&jbt_o, &r));
+        for d in 0..3 {
+            rhs[e.a][d] -= ga[d];
+            rhs[e.b][d] -= gb[d];
+        }
+        if e.b == e.a + 1 {
+            add_to(&mut upper[e.a], &off);
+        } else if e.a == e.b + 1 {
+            add_to(&mut upper[e.b], &transpose(&off));
+        } else if e.a < e.b {
+            others.push((e.a, e.b, off));
+        } else {
+            others.push((e.b, e.a, transpose(&off)));
+        }
+    }
+    // Node 0 held: a stiff prior on it fixes the graph's free frame.
+    for (d, row) in diag[0].iter_mut().enumerate() {
+        row[d] += 1e12;
+    }
+    let system = BlockSystem { diag, upper, others };
+    let mut step = system.solve(&rhs)?;
+    step[0] = [0.0; 3];
+    Some(step)
+}
+
+/// A symmetric block matrix: block-tridiagonal (`diag`, `upper[q]` = block (q, q+1))
+/// plus blocks (a, b), a < b + 1.
+struct BlockSystem {
+    diag: Vec<Mat3>,
+    upper: Vec<Mat3>,
+    others: Vec<(usize, usize, Mat3)>,
+}
+
+impl BlockSystem {
+    fn apply(&self, v: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let k = v.len();
+        let mut out = vec![[0.0f64; 3]; k];
+        for q in 0..k {
+            let mut o = mat_vec(&self.diag[q], &v[q]);
+            if q + 1 < k {
+                add_vec(&mut o, &mat_vec(&self.upper[q], &v[q + 1]));
+            }
+            if q > 0 {
+                add_vec(&mut o, &mat_vec(&transpose(&self.upper[q - 1]), &v[q - 1]));
+            }
+            out[q] = o;
+        }
+        for &(a, b, ref m) in &self.others {
+            let (x, y) = (mat_vec(m, &v[b]), mat_vec(&transpose(m), &v[a]));
+            add_vec(&mut out[a], &x);
+            add_vec(&mut out[b], &y);
+        }
+        out
+    }
+
+    /// Conjugate gradients, preconditioned by the exact solve of the
+    /// block-tridiagonal part (the path's chain), so only the loops are iterated.
+    fn solve(&self, rhs: &[[f64; 3]]) -> Option<Vec<[f64; 3]>> {
+        let k = rhs.len();
+        // Block LDLᵀ of the tridiagonal part: S_q = D_q − U_{q−1}ᵀ S_{q−1}⁻¹ U_{q−1}.
+        let mut s_inv = Vec::with_capacity(k);
+        for q in 0..k {
+            let mut s = self.diag[q];
+            if q > 0 {
+                let u = &self.upper[q - 1];
+                let m = mul(&mul(&transpose(u), &s_inv[q - 1]), u);
+                for (i, row) in s.iter_mut().enumerate() {
+                    for (j, v) in row.iter_mut().enumerate() {
+                        *v -= m[i][j];
+                    }
+                }
+            }
+            s_inv.push(inverse3(&s)?);
+        }
+        let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            let mut y = r.to_vec();
+            for q in 1..k {
+                let t = mat_vec(&transpose(&self.upper[q - 1]), &mat_vec(&s_inv[q - 1], &y[q - 1]));
+                for d in 0..3 {
+                    y[q][d] -= t[d];
+                }
+            }
+            let mut x = vec![[0.0f64; 3]; k];
+            for q in (0..k).rev() {
+                let mut t = y[q];
+                if q + 1 < k {
+                    let u = mat_vec(&self.upper[q], &x[q + 1]);
+                    for d in 0..3 {
+                        t[d] -= u[d];
+                    }
+                }
+                x[q] = mat_vec(&s_inv[q], &t);
+            }
+            x
+        };
+        let norm2 = |v: &[[f64; 3]]| v.iter().map(|x| dot(x, x)).sum::<f64>();
+        let inner = |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(x, y)).sum::<f64>();
+        let b2 = norm2(rhs);
+        let mut x = precondition(rhs);
+        if self.others.is_empty() || b2 == 0.0 {
+            return Some(x);
+        }
+        let hx = self.apply(&x);
+        let mut r: Vec<[f64; 3]> = rhs.iter().zip(&hx).map(|(b, h)| [b[0] - h[0], b[1] - h[1], b[2] - h[2]]).collect();
+        let mut z = precondition(&r);
+        let mut p = z.clone();
+        let mut rz = inner(&r, &z);
+        for _ in 0..CG_ITERATIONS {
+            if norm2(&r) <= 1e-12 * b2 {
+                break;
+            }
+            let hp = self.apply(&p);
+            let php = inner(&p, &hp);
+            if php.is_nan() || php <= 0.0 {
+                break;
+            }
+            let alpha = rz / php;
+            for q in 0..k {
+                for d in 0..3 {
+                    x[q][d] += alpha * p[q][d];
+                    r[q][d] -= alpha * hp[q][d];
+                }
+            }
+            z = precondition(&r);
+            let rz_next = inner(&r, &z);
+            let beta = rz_next / rz;
+            rz = rz_next;
+            for q in 0..k {
+                for d in 0..3 {
+                    p[q][d] = z[q][d] + beta * p[q][d];
+                }
+            }
+        }
+        x.iter().all(|v| v.iter().all(|c| c.is_finite())).then_some(x)
+    }
+}
+
+fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    let mut out = ZERO3;
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
+        }
+    }
+    out
+}
+
+fn transpose(a: &Mat3) -> Mat3 {
+    let mut out = ZERO3;
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = a[j][i];
+        }
+    }
+    out
+}
+
+fn mat_vec(a: &Mat3, v: &[f64; 3]) -> [f64; 3] {
+    [dot(&a[0], v), dot(&a[1], v), dot(&a[2], v)]
+}
+
+fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn add_to(a: &mut Mat3, b: &Mat3) {
+    for i in 0..3 {
+        for j in 0..3 {
+            a[i][j] += b[i][j];
+        }
+    }
+}
+
+fn add_vec(a: &mut [f64; 3], b: &[f64; 3]) {
+    for d in 0..3 {
+        a[d] += b[d];
+    }
+}
+
+fn inverse3(m: &Mat3) -> Option<Mat3> {
+    let c00 = m[1][1] * m[2][2] - m[1][2] * m[2][1];
+    let c01 = m[1][2] * m[2][0] - m[1][0] * m[2][2];
+    let c02 = m[1][0] * m[2][1] - m[1][1] * m[2][0];
+    let det = m[0][0] * c00 + m[0][1] * c01 + m[0][2] * c02;
+    if !det.is_finite() || det.abs() < 1e-300 {
+        return None;
+    }
+    let inv_det = 1.0 / det;
+    Some([
+        [c00 * inv_det, (m[0][2] * m[2][1] - m[0][1] * m[2][2]) * inv_det, (m[0][1] * m[1][2] - m[0][2] * m[1][1]) * inv_det],
+        [c01 * inv_det, (m[0][0] * m[2][2] - m[0][2] * m[2][0]) * inv_det, (m[0][2] * m[1][0] - m[0][0] * m[1][2]) * inv_det],
+        [c02 * inv_det, (m[0][1] * m[2][0] - m[0][0] * m[2][1]) * inv_det, (m[0][0] * m[1][1] - m[0][1] * m[1][0]) * inv_det],
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A ring corridor 2 m wide around a 16 × 8 m block.
+    fn walls() -> Vec<((f64, f64), (f64, f64))> {
+        let rect = |x0: f64, y0: f64, x1: f64, y1: f64| {
+            vec![((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))]
+        };
+        let mut w = rect(-1.0, -1.0, 19.0, 11.0);
+        w.extend(rect(1.0, 1.0, 17.0, 9.0));
+        w
+    }
+
+    /// End points (robot frame) of 181 beams over 180° from `pose`.
+    fn scan(pose: &Pose2, walls: &[((f64, f64), (f64, f64))]) -> Vec<(f64, f64)> {
+        (0..181)
+            .filter_map(|k| {
+                let phi = -std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 180.0;
+                let (dx, dy) = ((pose.theta + phi).cos(), (pose.theta + phi).sin());
+                let range = walls
+                    .iter()
+                    .filter_map(|&((ax, ay), (bx, by))| {
+                        let (ex, ey) = (bx - ax, by - ay);
+                        let den = dx * ey - dy * ex;
+                        if den.abs() < 1e-12 {
+                            return None;
+                        }
+                        let (wx, wy) = (ax - pose.x, ay - pose.y);
+                        let t = (wx * ey - wy * ex) / den;
+                        let u = (wx * dy - wy * dx) / den;
+                        (t > 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                (range < 20.0).then(|| (range * phi.cos(), range * phi.sin()))
+            })
+            .collect()
+    }
+
+    /// The corridor's centre line once around and 10 m on, 0.1 m a pose, turning in
+    /// place at the corners.
+    fn true_path() -> Vec<Pose2> {
+        let mut out = vec![Pose2::new(0.0, 0.0, 0.0)];
+        let legs = [18.0, 10.0, 18.0, 10.0, 10.0];
+        for (leg, &length) in legs.iter().enumerate() {
+            for _ in 0..(length / 0.1) as usize {
+                let last = *out.last().unwrap();
+                out.push(last * Pose2::new(0.1, 0.0, 0.0));
+            }
+            if leg + 1 < legs.len() {
+                for _ in 0..5 {
+                    let last = *out.last().unwrap();
+                    out.push(last * Pose2::new(0.0, 0.0, std::f64::consts::FRAC_PI_2 / 5.0));
+                }
+            }
+        }
+        out
+    }
+
+    fn error_at_revisit(path: &[Pose2], truth: &[Pose2], i: usize) -> (f64, f64) {
+        let e = truth[0].between(&truth[i]).between(&path[0].between(&path[i]));
+        (e.translation_norm(), e.theta.abs())
+    }
+
+    #[test]
+    fn a_drifted_loop_is_closed() {
+        let walls = walls();
+        let truth = true_path();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        // The path's heading drifts by 0.05° per metre and it counts 2% too much
+        // travel: half a metre off where it comes back.
+        let mut drifted = vec![truth[0]];
+        for i in 1..truth.len() {
+            let step = truth[i - 1].between(&truth[i]);
+            let long = Pose2::new(step.x * 1.02, step.y * 1.02, step.theta);
+            let bend = Pose2::new(0.0, 0.0, 0.05f64.to_radians() * step.translation_norm());
+            drifted.push(*drifted.last().unwrap() * long * bend);
+        }
+        let path: Vec<PathScan> = drifted
+            .iter()
+            .zip(&scans)
+            .enumerate()
+            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
+            .collect();
+        let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), true);
+        let (serial, _) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), false);
+        assert_eq!(closed, serial, "parallel and serial matching give the same poses");
+        assert_eq!(closed.len(), path.len());
+        assert_eq!(closed[0], drifted[0]);
+        assert!(stats.loop_edges >= 3, "{stats:?}");
+        // Back at the start (after the last turn), the whole error is seen and gone.
+        let back = truth.len() - 1 - 100;
+        let (before, before_rad) = error_at_revisit(&drifted, &truth, back);
+        let (after, after_rad) = error_at_revisit(&closed, &truth, back);
+        assert!(before > 0.4 && before_rad > 0.04, "the test's drift is too small: {before} m, {before_rad} rad");
+        assert!(after < 0.06 && after_rad < 0.01, "{before:.3} m before, {after:.3} m / {after_rad:.4} rad after; {stats:?}");
+        // 5 m on along the corridor, where only the walls beside it are seen: the
+        // error across it and in heading is gone (along it, the corridor cannot tell).
+        let on = back + 50;
+        let across = |p: &[Pose2]| truth[0].between(&truth[on]).between(&p[0].between(&p[on]));
+        let (e0, e1) = (across(&drifted), across(&closed));
+        assert!(e0.y.abs() > 0.1 && e0.theta.abs() > 0.04, "{e0:?}");
+        assert!(e1.y.abs() < 0.03 && e1.theta.abs() < 0.01, "{e0:?} before, {e1:?} after");
+    }
+
+    #[test]
+    fn a_path_without_loops_is_left_alone() {
+        let walls = walls();
+        let truth: Vec<Pose2> = true_path().into_iter().take(150).collect();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        let path: Vec<PathScan> = truth
+            .iter()
+            .zip(&scans)
+            .enumerate()
+            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
+            .collect();
+        let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), true);
+        assert_eq!(stats.loop_edges, 0);
+        assert_eq!(closed, truth);
+    }
+}
