@@ -418,10 +418,11 @@ impl Default for SensorConfig {
 
 /// Each particle's drawn pose can be refined by climbing the sensor model against its
 /// own map, held near the drawn pose by the action model's density (see
-/// `models/refine.rs`). Off by default (the paper's filter). On Intel it removes the
-/// bent early loops that 2 seeds of 6 give (all 6 within 0.026-0.038 m), but it made
-/// ACES worse (0.088 against 0.075 m over 6 seeds) and Intel takes 1.7 times as
-/// long (16.9 against 9.7 s): `configs/refined.toml` turns it on.
+/// `models/refine.rs`). Off by default (the paper's filter). Without loop closing, on
+/// Intel it removes the bent early loops that 2 seeds of 6 give (all 6 within
+/// 0.026-0.038 m), but it made ACES worse (0.088 against 0.075 m over 6 seeds) and
+/// Intel takes 1.7 times as long (16.9 against 9.7 s); with loop closing it gains
+/// little and fails ACES at one seed of 6: `configs/refined.toml` turns it on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
