@@ -12,7 +12,8 @@
 //! around the earlier node. Every good match (`min_quality`) is an edge whose
 //! information is the match's own (small along a corridor); Gauss-Newton with a
 //! Cauchy kernel on the loop edges then moves the nodes, and every pose of the path
-//! moves with the nodes on either side of it.
+//! moves with the nodes on either side of it. A second pass (`passes`) matches again
+//! on the path so moved, which closes loops that came back too far off for the first.
 
 use crate::config::LoopsConfig;
 use crate::frontend::field::SurfaceField;
@@ -115,14 +116,14 @@ pub fn close_loops(
     }
 
     // Each pass looks for loops on the path as the last one left it (the first, on
-    // the filter's): nodes it brought close enough get matched too, and a node
-    // whose match failed is tried again from where its node is now.
+    // the filter's), so nodes it brought close enough get matched too. A node with
+    // a loop edge is done; one whose match failed is tried again only with another
+    // earlier node, or once either node has moved. Every pass solves the whole graph
+    // again from where the last left it.
     let old: Vec<Pose2> = keys.iter().map(|&i| poses[i]).collect();
     let mut current = poses.clone();
     let mut loops: Vec<Edge> = Vec::new();
     let mut stats = LoopStats { keyframes: keys.len(), ..LoopStats::default() };
-    // A node with a loop edge is done; one whose match failed is tried again only
-    // with another earlier node, or once either node has moved.
     let mut linked = vec![false; keys.len()];
     let mut failed: Vec<Option<(usize, Pose2, Pose2)>> = vec![None; keys.len()];
     let moved = |then: &Pose2, now: &Pose2| (then.x - now.x).hypot(then.y - now.y) > RETRY_AFTER_M;
@@ -303,7 +304,8 @@ fn match_node(
     // The search reads each end point's whole window: room for it around the map.
     let area = bounds(&mut scans.iter().flatten().copied());
     let coarse_distance = 2.0 * COARSE_RESOLUTION_M;
-    let coarse = draw(COARSE_RESOLUTION_M, coarse_distance, COARSE_RESOLUTION_M, area, config.window_m + coarse_distance + COARSE_RESOLUTION_M);
+    let pad = config.window_m + coarse_distance + COARSE_RESOLUTION_M;
+    let coarse = draw(COARSE_RESOLUTION_M, coarse_distance, COARSE_RESOLUTION_M, area, pad);
     let window = SearchWindow { linear_m: config.window_m, angular_rad: config.window_rad };
     let coarse_search = LodometryConfig { search_angle_step_rad: COARSE_ANGLE_STEP_RAD, ..search.clone() };
     let (found, _, at_edge) = correlative_search(&coarse, &search_points, &predicted, window, &coarse_search);
