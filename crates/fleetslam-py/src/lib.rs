@@ -274,7 +274,8 @@ impl PyMapper {
     }
 
     /// (stamps (N,), poses (N, 3)) of every scan read so far; poses are the best
-    /// particle's, chained by odometry between the scans it processed.
+    /// particle's (after `close_loops`, its closed path's), chained by the motion
+    /// source between the scans it processed.
     fn trajectory<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>) {
         let poses = self.inner.trajectory();
         let stamps: Vec<f64> = self.inner.records()[..poses.len()].iter().map(|r| r.stamp_secs).collect();

@@ -255,9 +255,10 @@ impl SingleRobotMapper {
         self.filter.particles.iter().filter_map(|p| p.instances.first().map(|i| i.pose)).collect()
     }
 
-    /// The best particle's map, with whole beams: its own map when the particles
-    /// trace whole beams, else drawn anew along its path (`[grid] particle_free_m`;
-    /// kept between calls, see `DrawnMap`).
+    /// The best particle's map, with whole beams: after `close_loops`, drawn anew
+    /// along the closed path; else its own map when the particles trace whole beams,
+    /// or drawn anew along its path (`[grid] particle_free_m`; kept between calls,
+    /// see `DrawnMap`).
     pub fn best_map(&self) -> TiledGrid {
         let grid = &self.config.grid;
         if let Some(path) = &self.closed {
@@ -321,9 +322,9 @@ impl SingleRobotMapper {
         self.filter.best().instances.first().map(|r| PathNode::path(&r.path)).unwrap_or_default()
     }
 
-    /// The best particle's pose at every scan read so far. A scan the filter skipped
-    /// gets the pose chained by the motion source (lodometry or odometry) from the
-    /// last scan it processed.
+    /// The best particle's pose at every scan read so far (after `close_loops`, the
+    /// closed path's). A scan the filter skipped gets the pose chained by the motion
+    /// source (lodometry or odometry) from the last scan it processed.
     pub fn trajectory(&self) -> Vec<Pose2> {
         chain_by_motion(&self.motion_poses, &self.best_path())
     }
