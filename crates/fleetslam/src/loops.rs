@@ -622,6 +622,16 @@ mod tests {
         out
     }
 
+    /// The path at `poses` with `scans`, one every 0.1 s.
+    fn path_of<'a>(poses: &[Pose2], scans: &'a [Vec<(f64, f64)>]) -> Vec<PathScan<'a>> {
+        poses
+            .iter()
+            .zip(scans)
+            .enumerate()
+            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
+            .collect()
+    }
+
     fn error_at_revisit(path: &[Pose2], truth: &[Pose2], i: usize) -> (f64, f64) {
         let e = truth[0].between(&truth[i]).between(&path[0].between(&path[i]));
         (e.translation_norm(), e.theta.abs())
@@ -641,12 +651,7 @@ mod tests {
             let bend = Pose2::new(0.0, 0.0, 0.05f64.to_radians() * step.translation_norm());
             drifted.push(*drifted.last().unwrap() * long * bend);
         }
-        let path: Vec<PathScan> = drifted
-            .iter()
-            .zip(&scans)
-            .enumerate()
-            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
-            .collect();
+        let path = path_of(&drifted, &scans);
         let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), true);
         let (serial, _) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), false);
         assert_eq!(closed, serial, "parallel and serial matching give the same poses");
@@ -673,12 +678,7 @@ mod tests {
         let walls = walls();
         let truth: Vec<Pose2> = true_path().into_iter().take(150).collect();
         let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
-        let path: Vec<PathScan> = truth
-            .iter()
-            .zip(&scans)
-            .enumerate()
-            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
-            .collect();
+        let path = path_of(&truth, &scans);
         let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), true);
         assert_eq!(stats.loop_edges, 0);
         assert_eq!(closed, truth);
