@@ -1,17 +1,25 @@
-"""A team from pieces of one real log, checked against the log's relations.
+"""Teams cut from the SLAM benchmark's real logs, joined and scored by the log's own relations.
 
-The log is cut into N pieces of equal duration that are played at once, as robots
-`robot0` ... `robotN-1`: piece k's stamps are shifted back by k times the piece
-length, and its odometry is moved into a frame of its own (each starts at 0, 0, 0).
-Where two robots come within `--meet` metres at the same (shifted) time, the
-earlier one in robot order gets a ROBOTSEEN line: the relative pose from a reference
-trajectory of the whole log (a `fleetslam map` run of it, made here unless given).
+The log is cut, in its file order, into N pieces of about equal duration, and each
+piece is one robot (`robot0` ... `robotN-1`) with its own odometry frame (each starts
+at 0, 0, 0) and its own clock. Its lines stay as the log has them, stamps that go
+backwards included: only shifted by the robot's clock offset.
 
-`fleetslam team` then maps the folder; the robots' trajectories, shifted back and
-joined, are one trajectory of the whole log, which the benchmark's relations score.
-Relations that span two pieces measure how well the robots were put together.
+The encounters are the log's ground-truth relations, not fleetslam's own output: a
+relation between a scan of piece i and a scan of piece j, less than `--meet` metres
+apart, is a ROBOTSEEN line in robot i's file (right after that scan), and robot j's
+clock is set so that its scan is taken at the same moment. The first such relation
+that ties a robot to the robots already tied (keeping the robots' clocks nearest to
+all pieces playing at once) sets its clock; every other relation that then happens at
+one moment (within 0.05 s) is an encounter too.
 
-    python3 bench/real_team.py --log ../shared/datasets/intel.clf.gz --pieces 3 -o /tmp/intel-team
+The answer key is the rest of the relations. `fleetslam team` maps the folder at each
+seed; its trajectories, clocks undone and laid end to end in the log's order, are one
+trajectory of the whole log, scored over all relations and over those whose two scans
+are in different robots' pieces (how well the robots were put together), against
+`fleetslam map` on the whole log at the same seed.
+
+    python3 bench/real_team.py --log ../shared/datasets/intel.clf.gz --pieces 3 --seeds 1-6 -o /tmp/intel-team
 """
 
 from __future__ import annotations
@@ -22,12 +30,19 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Dict, List, Tuple
 
 import numpy as np
 
-from fleetslam.evaluation import evaluate_relations_files
-from fleetslam.io import read_tum, write_tum
+from fleetslam.evaluation import evaluate_relations
+from fleetslam.evaluation.relations import load_relations
+from fleetslam.io import read_tum
+
+#: An encounter and the observed robot's scan are this close in time (s) when both
+#: come from one relation whose clocks were set by another.
+SAME_MOMENT_S = 0.05
 
 
 def open_text(path: Path):
@@ -44,107 +59,189 @@ def inverse(a):
     return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
 
 
+def parse_seeds(text: str) -> List[int]:
+    if "-" in text:
+        lo, hi = text.split("-")
+        return list(range(int(lo), int(hi) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out: Path) -> Dict:
+    """Writes the team folder `out/team` and the answer keys; returns what was built."""
+    lines = [ln.split() for ln in open_text(log) if ln.startswith(("FLASER", "ODOM"))]
+    scans = [k for k, f in enumerate(lines) if f[0] == "FLASER"]
+    stamps = [float(lines[k][-3]) for k in scans]
+    t0, t1 = stamps[0], stamps[-1]
+    length = (t1 - t0) / pieces
+    # Cut in file order at the first scan stamped at or after each boundary.
+    cuts = [0]
+    for k in range(1, pieces):
+        first = next(s for s, t in zip(scans, stamps) if t >= t0 + k * length)
+        cuts.append(first)
+    cuts.append(len(lines))
+    piece_of_line = np.zeros(len(lines), dtype=int)
+    for k in range(pieces):
+        piece_of_line[cuts[k]:cuts[k + 1]] = k
+    # A relation names a scan by its stamp: the first scan with that stamp.
+    scan_at: Dict[float, int] = {}
+    for s, t in zip(scans, stamps):
+        scan_at.setdefault(round(t, 6), s)
+
+    relations = load_relations(relations_path)
+    ends = []  # (relation index, line of t1, line of t2, piece 1, piece 2)
+    for r, (ta, tb, x, y, _) in enumerate(relations):
+        la, lb = scan_at.get(round(ta, 6)), scan_at.get(round(tb, 6))
+        if la is None or lb is None:
+            continue
+        ends.append((r, la, lb, int(piece_of_line[la]), int(piece_of_line[lb])))
+
+    # Clocks: robot 0 keeps its own; each other robot's is set by the relation that
+    # ties it to a robot already tied (its observer), the one keeping it nearest to
+    # all pieces playing at once.
+    shift = {0: 0.0}
+    observer_of: Dict[int, Tuple[int, int, int, int]] = {}  # relation -> (observer piece, line, observed piece, line)
+    near = [(r, la, lb, pa, pb) for r, la, lb, pa, pb in ends if pa != pb and math.hypot(relations[r][2], relations[r][3]) < meet_m]
+    while len(shift) < pieces:
+        best = None
+        for r, la, lb, pa, pb in near:
+            for i, li, j, lj in ((pa, la, pb, lb), (pb, lb, pa, la)):
+                if i in shift and j not in shift:
+                    s = float(lines[li][-3]) + shift[i] - float(lines[lj][-3])
+                    cost = abs(s + j * length)
+                    if best is None or cost < best[0]:
+                        best = (cost, s, r, (i, li, j, lj))
+        if best is None:
+            raise SystemExit(f"{log}: no relation under {meet_m} m ties piece(s) {sorted(set(range(pieces)) - set(shift))} to the others")
+        _, s, r, who = best
+        shift[who[2]] = s
+        observer_of[r] = who
+    # Those, and every other relation between two robots that is one moment with
+    # these clocks, are ROBOTSEEN lines in the observer's file, after its scan.
+    seen: Dict[int, List[Tuple[int, str, Tuple[float, float, float]]]] = {k: [] for k in range(pieces)}
+    used = set()
+    for r, la, lb, pa, pb in near:
+        same = abs(float(lines[la][-3]) + shift[pa] - float(lines[lb][-3]) - shift[pb]) <= SAME_MOMENT_S
+        if r not in observer_of and not same:
+            continue
+        i, li, j, lj = observer_of.get(r, (pa, la, pb, lb))
+        pose = tuple(relations[r][2:5])
+        if i != pa:  # the relation runs from the observed robot's scan
+            pose = inverse(pose)
+        seen[i].append((li, f"robot{j}", pose))
+        used.add(r)
+
+    team = out / "team"
+    team.mkdir(parents=True, exist_ok=True)
+    for old in team.glob("*.clf"):
+        old.unlink()
+    for k in range(pieces):
+        frame = None
+        rows = []
+        after = {}
+        for la, name, (x, y, yaw) in seen[k]:
+            after.setdefault(la, []).append((name, x, y, yaw))
+        for li in range(cuts[k], cuts[k + 1]):
+            f = lines[li]
+            n = int(f[1]) if f[0] == "FLASER" else 0
+            odom_at = slice(1, 4) if f[0] == "ODOM" else slice(2 + n + 3, 2 + n + 6)
+            pose = tuple(float(v) for v in f[odom_at])
+            if frame is None:
+                frame = inverse(pose)  # this robot's odometry starts at 0, 0, 0
+            g = list(f)
+            t = float(f[-3]) + shift[k]
+            g[-3] = g[-1] = f"{t:.6f}"
+            g[odom_at] = [f"{v:.6f}" for v in compose(frame, pose)]
+            if f[0] == "FLASER":
+                laser = tuple(float(v) for v in f[2 + n: 2 + n + 3])
+                g[2 + n: 2 + n + 3] = [f"{v:.6f}" for v in compose(frame, laser)]
+            rows.append(" ".join(g))
+            for name, x, y, yaw in after.get(li, []):
+                rows.append(f"ROBOTSEEN {name} {x:.6f} {y:.6f} {yaw:.6f} {t:.6f} realteam {t:.6f}")
+        (team / f"robot{k}.clf").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    (team / "team.toml").write_text('origin = "robot0"\n', encoding="utf-8")
+
+    # The answer keys: the relations that were not encounters, and of those the
+    # ones across two robots' pieces.
+    key = np.array([r for r in range(len(relations)) if r not in used], dtype=int)
+    cross = np.array([r for r, la, lb, pa, pb in ends if pa != pb and r not in used], dtype=int)
+    return {
+        "team": team,
+        "shifts": {f"robot{k}": shift[k] for k in range(pieces)},
+        "pieces_s": [float(lines[cuts[k + 1] - 1][-3]) - float(lines[cuts[k]][-3]) for k in range(pieces)],
+        "encounters": len(used),
+        "key": relations[np.sort(key)],
+        "cross": relations[np.sort(cross)] if len(cross) else np.zeros((0, 5)),
+    }
+
+
+def combined_trajectory(run_dir: Path, shifts: Dict[str, float]) -> Tuple[np.ndarray, np.ndarray]:
+    """The robots' trajectories, clocks undone, end to end in robot order (the log's order)."""
+    ts, ps = [], []
+    for name, shift in shifts.items():
+        path = run_dir / "trajectories" / f"{name}.tum"
+        if path.exists():
+            t, p = read_tum(path)
+            ts.append(t - shift)
+            ps.append(p)
+    if not ts:
+        return np.zeros(0), np.zeros((0, 3))
+    return np.concatenate(ts), np.concatenate(ps)
+
+
+def fleetslam(*args: str) -> float:
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "fleetslam", *args, "-q"], check=True)
+    return time.perf_counter() - t
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--log", type=Path, required=True)
     ap.add_argument("--relations", type=Path, help="default: the log's .relations beside it")
     ap.add_argument("--pieces", type=int, default=3)
-    ap.add_argument("--meet", type=float, default=2.5, help="distance (m) at which robots see each other")
-    ap.add_argument("--reference", type=Path, help="TUM trajectory of the whole log (default: map it here)")
-    ap.add_argument("--mode", default="virtual")
-    ap.add_argument("--particles", type=int, default=30)
+    ap.add_argument("--meet", type=float, default=2.5, help="largest distance (m) of a relation taken as an encounter")
+    ap.add_argument("--seeds", default="1-6", help="e.g. 1-6 or 1,3")
+    ap.add_argument("--config", type=Path, help="config for both `fleetslam team` and `fleetslam map`")
+    ap.add_argument("--no-single", action="store_true", help="skip the single-robot runs")
     ap.add_argument("-o", "--output", type=Path, required=True)
     args = ap.parse_args()
     out = args.output
-    out.mkdir(parents=True, exist_ok=True)
     stem = args.log.name.split(".")[0]
     relations = args.relations or args.log.with_name(stem + ".relations")
-
-    if args.reference is None:
-        ref_dir = out / "reference"
-        subprocess.run([sys.executable, "-m", "fleetslam", "map", str(args.log), "-o", str(ref_dir), "-q"], check=True)
-        args.reference = ref_dir / "trajectory.tum"
-    ref_t, ref_p = read_tum(args.reference)
-
-    lines = [ln.split() for ln in open_text(args.log) if ln.startswith(("FLASER", "ODOM"))]
-    stamps = [float(f[-3]) for f in lines]
-    t0, t1 = min(stamps), max(stamps)
-    length = (t1 - t0) / args.pieces
-    team = out / "team"
-    team.mkdir(exist_ok=True)
-    for old in team.glob("*.clf"):
-        old.unlink()
-
-    def ref_at(t):
-        k = int(np.clip(np.searchsorted(ref_t, t), 0, len(ref_t) - 1))
-        return tuple(ref_p[k])
-
-    # Encounters: for every pair, the first shifted time both are within --meet.
-    grid = np.arange(0.0, length, 0.5)
-    seen = {k: [] for k in range(args.pieces)}
-    for i in range(args.pieces):
-        for j in range(i + 1, args.pieces):
-            for tau in grid:
-                a, b = ref_at(t0 + i * length + tau), ref_at(t0 + j * length + tau)
-                if math.hypot(a[0] - b[0], a[1] - b[1]) < args.meet:
-                    rel = compose(inverse(a), b)
-                    seen[i].append((t0 + tau, f"robot{j}", rel))
-                    break
-
-    shifts = {}
-    for k in range(args.pieces):
-        lo, hi = t0 + k * length, t0 + (k + 1) * length
-        shift = -k * length
-        shifts[f"robot{k}"] = shift
-        frame = None
-        rows = []
-        for f in lines:
-            t = float(f[-3])
-            if not (lo <= t < hi or (k == args.pieces - 1 and t == hi)):
-                continue
-            if f[0] == "ODOM":
-                pose = tuple(float(v) for v in f[1:4])
-            else:
-                n = int(f[1])
-                pose = tuple(float(v) for v in f[2 + n + 3: 2 + n + 6])
-            if frame is None:
-                frame = inverse(pose)  # this robot's odometry starts at 0, 0, 0
-            p = compose(frame, pose)
-            g = list(f)
-            g[-3] = g[-1] = f"{t + shift:.6f}"
-            if f[0] == "ODOM":
-                g[1:4] = [f"{v:.6f}" for v in p]
-            else:
-                n = int(f[1])
-                g[2 + n: 2 + n + 3] = [f"{v:.6f}" for v in compose(frame, tuple(float(v) for v in f[2 + n: 2 + n + 3]))]
-                g[2 + n + 3: 2 + n + 6] = [f"{v:.6f}" for v in p]
-            rows.append((t + shift, " ".join(g)))
-        for t, name, rel in seen[k]:
-            rows.append((t, f"ROBOTSEEN {name} {rel[0]:.6f} {rel[1]:.6f} {rel[2]:.6f} {t:.6f} split {t:.6f}"))
-        rows.sort(key=lambda r: r[0])
-        (team / f"robot{k}.clf").write_text("\n".join(r[1] for r in rows) + "\n", encoding="utf-8")
-    (team / "team.toml").write_text('origin = "robot0"\n', encoding="utf-8")
-
-    run_dir = out / "run"
-    subprocess.run([sys.executable, "-m", "fleetslam", "team", str(team), "-o", str(run_dir), "--mode", args.mode,
-                    "--particles", str(args.particles)], check=True)
-    run = json.loads((run_dir / "run.json").read_text())
-    all_t, all_p = [], []
-    for name, shift in shifts.items():
-        path = run_dir / "trajectories" / f"{name}.tum"
-        if path.exists():
-            t, p = read_tum(path)
-            all_t.append(t - shift)
-            all_p.append(p)
-    t = np.concatenate(all_t)
-    p = np.concatenate(all_p)
-    order = np.argsort(t, kind="stable")
-    write_tum(out / "combined.tum", t[order], p[order])
-    result = evaluate_relations_files(out / "combined.tum", relations)
-    print(f"pieces {args.pieces}, {length:.0f} s each, mode {args.mode}: "
-          + ", ".join(f"{n} {'joined via ' + str(r['via']) if r['joined'] else 'NOT joined'}" for n, r in run["robots"].items()))
-    print(f"team took {run['timings']['mapping_secs']:.1f} s for {run['timings']['data_secs']:.0f} s of data")
-    print(result.summary())
+    built = build_team(args.log, relations, args.pieces, args.meet, out)
+    print(f"{stem} as {args.pieces} robots ({', '.join(f'{s:.0f}' for s in built['pieces_s'])} s), "
+          f"{built['encounters']} encounters; answer key {len(built['key'])} relations, {len(built['cross'])} across robots")
+    config = ["--config", str(args.config)] if args.config else []
+    rows = []
+    for seed in parse_seeds(args.seeds):
+        run_dir = out / f"seed{seed}"
+        wall = fleetslam("team", str(built["team"]), "-o", str(run_dir), "--seed", str(seed), *config)
+        run = json.loads((run_dir / "run.json").read_text())
+        t, p = combined_trajectory(run_dir, built["shifts"])
+        every = evaluate_relations(t, p, built["key"][:, :5])
+        cross = evaluate_relations(t, p, built["cross"][:, :5])
+        row = {"seed": seed, "all_m": every.translation_mean_m, "cross_m": cross.translation_mean_m,
+               "covered": every.matched / max(every.total, 1), "joined": sum(r["joined"] for r in run["robots"].values()),
+               "wall_s": wall, "loops": run.get("loops")}
+        if not args.no_single:
+            single_dir = out / f"single-seed{seed}"
+            fleetslam("map", str(args.log), "-o", str(single_dir), "--seed", str(seed), *config)
+            st, sp = read_tum(single_dir / "trajectory.tum")
+            row["single_m"] = evaluate_relations(st, sp, built["key"][:, :5]).translation_mean_m
+            row["single_cross_m"] = evaluate_relations(st, sp, built["cross"][:, :5]).translation_mean_m
+        rows.append(row)
+        loops = row["loops"] or {}
+        print(f"seed {seed}: all {row['all_m']:.3f} m, cross-robot {row['cross_m']:.3f} m, covered {100 * row['covered']:.0f}%, "
+              f"{row['joined']}/{args.pieces} joined, {wall:.1f} s"
+              + (f"; single {row['single_m']:.3f} m (cross {row['single_cross_m']:.3f}), ratio {row['all_m'] / row['single_m']:.2f} / "
+                 f"{row['cross_m'] / row['single_m']:.2f}" if "single_m" in row else "")
+              + (f"; edges: loops {loops.get('loop_edges')}, across {loops.get('cross_robot_edges')}, "
+                 f"encounters {loops.get('encounter_edges')} ({loops.get('rejected_encounters')} rejected)" if loops else ""),
+              flush=True)
+    (out / "results.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    for k in ("all_m", "cross_m"):
+        v = [r[k] for r in rows]
+        print(f"{k}: mean {np.mean(v):.3f}, range [{min(v):.3f}, {max(v):.3f}]")
     return 0
 
 

@@ -146,3 +146,40 @@ def test_refined_config_keeps_intel_straight_where_the_plain_filter_bends(tmp_pa
     print(f"intel (refined, seed 3): {slam.summary()}")
     assert slam.matched == slam.total
     assert slam.translation_mean_m < 0.07, slam.summary()  # GMapping's published 0.070 m
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_a_team_of_one_maps_as_one_robot(name):
+    """Each log as a team of one: the team filter reads its scans in file order (Intel's
+    stamps go backwards 631 times) and gives `fleetslam map`'s trajectory bit for bit,
+    before loop closing and after (the team's graph with one chain is one robot's)."""
+    log = _native.read_carmen(str(DATASETS / f"{name}.clf.gz"))
+    one = _native.Mapper(log)
+    while not one.done:
+        one.step(1000)
+    team = _native.TeamMapper([(name, log)], name)
+    while not team.done:
+        team.step(2000)
+    for closing in ("before loop closing", "after loop closing"):
+        stamps, poses = one.trajectory()
+        team_stamps, team_poses = team.trajectory(0)
+        assert len(stamps) == len(team_stamps) == log.scan_count, closing
+        assert np.array_equal(stamps, team_stamps), closing
+        assert np.array_equal(poses, team_poses), f"{name}, {closing}: largest difference {np.abs(poses - team_poses).max()}"
+        if closing.startswith("before"):
+            loops, team_loops = one.close_loops(), team.close_loops()
+            assert loops == {**team_loops, "secs": loops["secs"]}, (loops, team_loops)
+            assert loops["loop_edges"] > 0
+
+
+def test_fleetslam_team_maps_the_intel_log_as_it_is(tmp_path, outputs):
+    """A folder holding only intel.clf.gz (stamps that go backwards): `fleetslam team`
+    runs, and writes `fleetslam map`'s trajectory."""
+    folder = tmp_path / "intel-team"
+    folder.mkdir()
+    (folder / "intel.clf.gz").symlink_to(DATASETS / "intel.clf.gz")
+    assert main(["team", str(folder), "-o", str(tmp_path / "out"), "-q"]) == 0
+    written = (tmp_path / "out" / "trajectories" / "intel.tum").read_bytes()
+    assert written == (outputs("intel") / "trajectory.tum").read_bytes()
+    run = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert run["loops"]["loop_edges"] > 0 and run["loops"]["cross_robot_edges"] == 0

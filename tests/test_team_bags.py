@@ -13,7 +13,6 @@ pytest.importorskip("rosbags")
 from fleetslam import _native
 from fleetslam.cli import main
 from fleetslam.io import read_map, read_tum
-from fleetslam.team import map_from_odom
 from test_team_cli import SCANS, write_team
 
 
@@ -61,9 +60,7 @@ def test_team_bag_out_reads_back(tmp_path):
         assert tf.header.frame_id == "map"
         q, v = tf.transform.rotation, tf.transform.translation
         x, y, th = v.x, v.y, 2 * math.atan2(q.z, q.w)
-        want = map_from_odom(poses[-1], odom)
-        assert abs(x - want[0]) < 1e-4 and abs(y - want[1]) < 1e-4
-        assert abs(math.remainder(th - want[2], 2 * math.pi)) < 1e-4
+        assert abs(math.remainder(th + odom[2] - poses[-1, 2], 2 * math.pi)) < 1e-4
         c, s = math.cos(th), math.sin(th)
         assert np.allclose([x + c * odom[0] - s * odom[1], y + s * odom[0] + c * odom[1]], poses[-1, :2], atol=1e-4)
 

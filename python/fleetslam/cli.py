@@ -11,6 +11,8 @@ from typing import List, Optional
 from fleetslam import __version__
 
 EXIT_BAD_INPUT = 2
+# A bug in the engine, reported as such (see main).
+EXIT_INTERNAL = 3
 
 
 def _error(message: str) -> int:
@@ -456,7 +458,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    from fleetslam import _native
+
+    try:
+        return args.func(args)
+    except _native.InternalError as e:
+        # A bug in the engine, caught at the boundary: one line naming the input.
+        print(f"fleetslam: internal error: {e}", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

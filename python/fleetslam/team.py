@@ -222,6 +222,17 @@ def run_team(
         interrupted = True
     finally:
         bar.close()
+    # Close the whole team's loops in one pose graph (`[loops]`), on what was read
+    # even after Ctrl-C.
+    loops = None
+    try:
+        loops = mapper.close_loops()
+        if live is not None and loops is not None:
+            from fleetslam.viz.live import log_team
+
+            log_team(live, mapper, robot_colors(mapper.robot_names), force_map=True)
+    except KeyboardInterrupt:
+        interrupted = True
     t_mapped = time.perf_counter()
 
     names = mapper.robot_names
@@ -278,7 +289,7 @@ def run_team(
     )
     outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
     if bag_out is not None:
-        _write_team_mcap(bag_out, mapper, dict(logs), reports, config["input"], prob, resolution_m, origin_xy)
+        _write_team_mcap(bag_out, mapper, reports, prob, resolution_m, origin_xy)
         outputs.append(os.fspath(bag_out))
 
     if robot_maps and not interrupted:
@@ -346,6 +357,7 @@ def run_team(
         "filter": {k: stats[k] for k in ("updates", "resamples", "refined_updates", "effective_sample_size", "particles")},
         "grid": stats["grid"],
         "lodometry": stats.get("lodometry"),
+        "loops": loops,
         "peak_rss_bytes": peak_rss_bytes(),
         "outputs": outputs + ["run.json"],
     }
@@ -370,7 +382,7 @@ def update_ms_by_backlog(update_secs: np.ndarray, backlog: np.ndarray, bins: int
     return out
 
 
-def _write_team_mcap(out: Path, mapper, logs, reports, input_config: dict, prob, resolution_m, origin_xy) -> None:
+def _write_team_mcap(out: Path, mapper, reports, prob, resolution_m, origin_xy) -> None:
     """--bag-out: the map, each joined robot's path on /<robot>/path, and on /tf_static
     map -> <robot>/odom = pose_in_map(last scan) * odom_pose(last scan)^-1."""
     from fleetslam.io.bags import write_results_mcap
@@ -384,22 +396,8 @@ def _write_team_mcap(out: Path, mapper, logs, reports, input_config: dict, prob,
         if not len(stamps):
             continue
         paths[f"/{name}/path"] = (stamps, poses)
-        log = logs[name]
-        laser_id = input_config["laser_id"]
-        scan_stamps, odom = log.scan_stamps(laser_id), log.scan_odometry(laser_id, input_config["scan_odometry"])
-        k = int(np.argmin(np.abs(scan_stamps - stamps[-1])))
-        transforms[f"{name}/odom"] = map_from_odom(poses[-1], odom[k])
+        transforms[f"{name}/odom"] = mapper.map_from_odom(r)
     write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms)
-
-
-def map_from_odom(pose_in_map, odom_pose) -> Tuple[float, float, float]:
-    """pose_in_map * odom_pose^-1 in SE(2): the transform taking odometry-frame
-    coordinates into the map."""
-    x, y, th = (float(v) for v in pose_in_map)
-    ox, oy, oth = (float(v) for v in odom_pose)
-    t = th - oth
-    c, s = math.cos(t), math.sin(t)
-    return (x - (c * ox - s * oy), y - (s * ox + c * oy), math.atan2(math.sin(t), math.cos(t)))
 
 
 def print_summary(result: MapResult, file=sys.stderr) -> None:

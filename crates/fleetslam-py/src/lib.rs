@@ -25,6 +25,41 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
 create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
+create_exception!(
+    _native,
+    InternalError,
+    pyo3::exceptions::PyRuntimeError,
+    "A bug in the engine (a Rust panic), caught at the boundary; the message names the input it was working on."
+);
+
+/// Runs engine code on `input`, a panic becoming an InternalError that names the
+/// input (never a PanicException across the boundary).
+pub(crate) fn guarded<T>(input: &str, f: impl FnOnce() -> T) -> PyResult<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".to_string());
+        InternalError::new_err(format!(
+            "{input}: internal error in the engine ({what}); this is a bug in fleetslam, please report it with this input"
+        ))
+    })
+}
+
+/// The dict of loop closing's counts and seconds (`close_loops`, one robot or a team).
+pub(crate) fn loop_stats_dict<'py>(py: Python<'py>, l: &fleetslam::loops::LoopStats) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new_bound(py);
+    d.set_item("keyframes", l.keyframes)?;
+    d.set_item("matches_tried", l.matches_tried)?;
+    d.set_item("motion_edges", l.motion_edges)?;
+    d.set_item("loop_edges", l.loop_edges)?;
+    d.set_item("cross_robot_edges", l.cross_robot_edges)?;
+    d.set_item("encounter_edges", l.encounter_edges)?;
+    d.set_item("rejected_encounters", l.rejected_encounters)?;
+    d.set_item("secs", l.secs)?;
+    Ok(d)
+}
 
 pub(crate) fn to_py_err(e: SlamError) -> PyErr {
     match e {
@@ -227,6 +262,8 @@ fn log_from_arrays(
 #[pyclass(name = "Mapper")]
 struct PyMapper {
     inner: SingleRobotMapper,
+    /// The log's name, for errors.
+    source: String,
 }
 
 #[pymethods]
@@ -235,14 +272,15 @@ impl PyMapper {
     #[pyo3(signature = (log, config_toml = "", config_source = "config"))]
     fn new(log: &PyCarmenLog, config_toml: &str, config_source: &str) -> PyResult<Self> {
         let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
-        let inner = SingleRobotMapper::new(&log.inner, config).map_err(to_py_err)?;
-        Ok(PyMapper { inner })
+        let source = log.inner.source.clone();
+        let inner = guarded(&source, || SingleRobotMapper::new(&log.inner, config))?.map_err(to_py_err)?;
+        Ok(PyMapper { inner, source })
     }
 
     /// Reads up to `max_scans` more scans (GIL released); returns how many.
-    fn step(&mut self, py: Python<'_>, max_scans: usize) -> usize {
-        let inner = &mut self.inner;
-        py.allow_threads(|| inner.step(max_scans))
+    fn step(&mut self, py: Python<'_>, max_scans: usize) -> PyResult<usize> {
+        let (inner, source) = (&mut self.inner, &self.source);
+        py.allow_threads(|| guarded(source, || inner.step(max_scans)))
     }
 
     #[getter]
@@ -254,14 +292,9 @@ impl PyMapper {
     /// trajectory and the map are then the closed path's, until more scans are read.
     /// A dict of counts and seconds, or None when `[loops] enabled` is off.
     fn close_loops<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let inner = &mut self.inner;
-        let Some(l) = py.allow_threads(|| inner.close_loops()) else { return Ok(None) };
-        let d = PyDict::new_bound(py);
-        d.set_item("keyframes", l.keyframes)?;
-        d.set_item("matches_tried", l.matches_tried)?;
-        d.set_item("loop_edges", l.loop_edges)?;
-        d.set_item("secs", l.secs)?;
-        Ok(Some(d))
+        let (inner, source) = (&mut self.inner, &self.source);
+        let Some(l) = py.allow_threads(|| guarded(source, || inner.close_loops()))? else { return Ok(None) };
+        Ok(Some(loop_stats_dict(py, &l)?))
     }
 
     fn __len__(&self) -> usize {
@@ -322,7 +355,7 @@ impl PyMapper {
     /// The best particle's map: (log_odds (H, W) float32 with row 0 the lowest y and
     /// 0.0 for unknown, resolution_m, (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
-        dense_map(py, &self.inner.best_map())
+        dense_map(py, &guarded(&self.source, || self.inner.best_map())?)
     }
 
     /// Counts, timings and grid memory.
@@ -348,6 +381,7 @@ impl PyMapper {
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LogFormatError", m.py().get_type_bound::<LogFormatError>())?;
     m.add("ConfigError", m.py().get_type_bound::<ConfigError>())?;
+    m.add("InternalError", m.py().get_type_bound::<InternalError>())?;
     m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(read_carmen, m)?)?;

@@ -1,6 +1,6 @@
 //! Bindings of the team filter.
 
-use crate::{dense_map, grid_memory_dict, poses_array, to_py_err, ConfigError, DenseMap, PyCarmenLog};
+use crate::{dense_map, grid_memory_dict, guarded, loop_stats_dict, poses_array, to_py_err, ConfigError, DenseMap, PyCarmenLog};
 use fleetslam::config::Config;
 use fleetslam::team::{TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
@@ -25,6 +25,8 @@ fn team_err(e: TeamError) -> PyErr {
 #[pyclass(name = "TeamMapper")]
 pub(crate) struct PyTeamMapper {
     inner: TeamMapper,
+    /// The team's robots and their logs, for errors.
+    source: String,
 }
 
 #[pymethods]
@@ -49,12 +51,15 @@ impl PyTeamMapper {
         let logs: Vec<(String, std::sync::Arc<fleetslam::io::carmen::CarmenLog>)> =
             robots.iter().map(|(n, l)| (n.clone(), l.inner.clone())).collect();
         let input = &config.input;
+        let source = format!("team {}", logs.iter().map(|(n, l)| format!("{n} ({})", l.source)).collect::<Vec<_>>().join(", "));
         let data = py
-            .allow_threads(|| logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, input)).collect::<Result<Vec<_>, _>>())
+            .allow_threads(|| {
+                guarded(&source, || logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, input)).collect::<Result<Vec<_>, _>>())
+            })?
             .map_err(to_py_err)?;
         let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
-        let inner = TeamMapper::new(data, spec, config).map_err(team_err)?;
-        Ok(PyTeamMapper { inner })
+        let inner = guarded(&source, || TeamMapper::new(data, spec, config))?.map_err(team_err)?;
+        Ok(PyTeamMapper { inner, source })
     }
 
     /// An incremental team filter for the robots `names` (a networked node): no data
@@ -76,15 +81,17 @@ impl PyTeamMapper {
         has_odometry: bool,
     ) -> PyResult<Self> {
         let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
+        let source = format!("team {}", names.join(", "));
         let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
         let inner = TeamMapper::incremental(names, spec, config, has_odometry).map_err(team_err)?;
-        Ok(PyTeamMapper { inner })
+        Ok(PyTeamMapper { inner, source })
     }
 
     /// Pushes a piece of robot `robot`'s log (`parse_carmen_piece`); returns (scans,
     /// detections) pushed.
     fn push_log(&mut self, robot: usize, log: PyRef<'_, PyCarmenLog>) -> PyResult<(usize, usize)> {
-        self.inner.push_log(robot, &log.inner).map_err(team_err)
+        let source = format!("{}: {}", self.source, log.inner.source);
+        guarded(&source, || self.inner.push_log(robot, &log.inner))?.map_err(team_err)
     }
 
     /// Robot `robot`'s data is complete.
@@ -109,9 +116,19 @@ impl PyTeamMapper {
 
     /// Processes up to `max_work` events (scans and detections; once the data has
     /// ended, drain cycles) with the GIL released; returns how many events were read.
-    fn step(&mut self, py: Python<'_>, max_work: usize) -> usize {
-        let inner = &mut self.inner;
-        py.allow_threads(|| inner.step(max_work))
+    fn step(&mut self, py: Python<'_>, max_work: usize) -> PyResult<usize> {
+        let (inner, source) = (&mut self.inner, &self.source);
+        py.allow_threads(|| guarded(source, || inner.step(max_work)))
+    }
+
+    /// Closes the loops of the whole team in one pose graph (GIL released; `[loops]`):
+    /// the trajectories and the map are then the closed paths', until more events
+    /// are read. A dict of edge counts by kind and seconds, or None when `[loops]
+    /// enabled` is off.
+    fn close_loops<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let (inner, source) = (&mut self.inner, &self.source);
+        let Some(l) = py.allow_threads(|| guarded(source, || inner.close_loops()))? else { return Ok(None) };
+        Ok(Some(loop_stats_dict(py, &l)?))
     }
 
     #[getter]
@@ -153,6 +170,13 @@ impl PyTeamMapper {
         Ok((PyArray1::from_vec_bound(py, stamps), poses_array(py, &poses)))
     }
 
+    /// Robot r's `map -> odom` transform (x, y, theta) at its last scan in the map:
+    /// pose in the map times its odometry pose inverted; None while not in the map.
+    fn map_from_odom(&self, robot: usize) -> PyResult<Option<(f64, f64, f64)>> {
+        self.check(robot)?;
+        Ok(self.inner.map_from_odom(robot).map(|p| (p.x, p.y, p.theta)))
+    }
+
     /// Robot r's causal and acausal instance paths on the best particle, each (K, 3)
     /// in the order driven (the acausal one runs back in time).
     fn instance_paths<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
@@ -173,7 +197,7 @@ impl PyTeamMapper {
     /// The best particle's map: (log_odds (H, W) float32, row 0 the lowest y, 0.0
     /// unknown; resolution_m; (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
-        dense_map(py, &self.inner.best_map())
+        dense_map(py, &guarded(&self.source, || self.inner.best_map())?)
     }
 
     /// Every ROBOTSEEN line and what became of it, as dicts.

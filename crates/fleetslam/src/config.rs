@@ -182,6 +182,9 @@ impl Config {
         if !non_negative(self.loops.max_distance_m) || self.loops.max_distance_m > 20.0 {
             return bad("loops", "max_distance_m", "must be in [0, 20] metres");
         }
+        if !non_negative(self.loops.cross_robot_distance_m) || self.loops.cross_robot_distance_m > 20.0 {
+            return bad("loops", "cross_robot_distance_m", "must be in [0, 20] metres");
+        }
         if !non_negative(self.loops.window_m) || self.loops.window_m > 5.0 {
             return bad("loops", "window_m", "must be in [0, 5] metres");
         }
@@ -343,6 +346,18 @@ impl Default for DecimationConfig {
     }
 }
 
+impl DecimationConfig {
+    /// The one decimation rule, for one robot and for the team: a scan enters the
+    /// filter when the motion source moved the robot `increment` since the last scan
+    /// that did, by at least `min_distance_m` or `min_rotation_rad`, or when
+    /// `stationary_s` > 0 and that long has passed since it (`[team]
+    /// stationary_update_s`, for a robot standing still among moving teammates).
+    pub fn keeps(&self, increment: &Pose2, elapsed_s: f64, stationary_s: f64) -> bool {
+        let moved = increment.translation_norm() >= self.min_distance_m || increment.theta.abs() >= self.min_rotation_rad;
+        moved || (stationary_s > 0.0 && elapsed_s >= stationary_s)
+    }
+}
+
 /// The action model A: Gaussian noise on the odometry increment, with standard
 /// deviations that grow with the distance and angle travelled.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -455,7 +470,9 @@ impl Default for RefineConfig {
 /// Loop closing after the run (beyond the paper): a pose graph over the best
 /// particle's path, with an edge wherever a scan matches the map its path drew
 /// long before nearby, solved by Gauss-Newton (see `loops.rs`). The trajectory and
-/// the map written are then the closed path's. `fleetslam team` does not use it.
+/// the map written are then the closed path's. `fleetslam team` closes the whole
+/// team's loops in one graph: loop edges within and across robots, and the
+/// encounters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopsConfig {
@@ -468,6 +485,9 @@ pub struct LoopsConfig {
     pub min_separation_s: f64,
     pub min_travel_m: f64,
     pub max_distance_m: f64,
+    /// A node is also matched against the map another robot drew around its nearest
+    /// node within this distance, whatever their times.
+    pub cross_robot_distance_m: f64,
     /// The earlier node's map: the path's scans within this much travel of it.
     pub submap_span_m: f64,
     /// Half-widths of the match's search around where the path has the node.
@@ -499,6 +519,7 @@ impl Default for LoopsConfig {
             min_separation_s: 30.0,
             min_travel_m: 10.0,
             max_distance_m: 2.0,
+            cross_robot_distance_m: 4.0,
             submap_span_m: 3.0,
             window_m: 1.5,
             window_rad: 0.1,

@@ -14,6 +14,15 @@
 //! Cauchy kernel on the loop edges then moves the nodes, and every pose of the path
 //! moves with the nodes on either side of it. A second pass (`passes`) matches again
 //! on the path so moved, which closes loops that came back too far off for the first.
+//!
+//! The same graph holds a whole team (`close_team_loops`): one chain of nodes per
+//! robot (its acausal part, driven back in time, and its causal part, in scan
+//! order: the two meet at the scan where it joined), loop edges within a robot and
+//! across robots (a node is also matched against the nearest node of any other
+//! robot, whatever their times), and an edge for every encounter between two robots
+//! in the map, weighed by the detector's noise. Loop and encounter edges carry the
+//! Cauchy kernel, so a wrong match or a bad detection cannot bend the map. One robot
+//! is the team of one chain and no encounters: `close_loops`.
 
 use crate::config::LoopsConfig;
 use crate::frontend::field::SurfaceField;
@@ -36,10 +45,32 @@ pub struct PathScan<'a> {
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct LoopStats {
     pub keyframes: usize,
-    /// Nodes matched against an earlier node's map.
+    /// Nodes matched against an earlier node's map (of its own robot or another).
     pub matches_tried: usize,
+    /// Edges from each chain's own motion.
+    pub motion_edges: usize,
+    /// Loop edges within a robot.
     pub loop_edges: usize,
+    /// Loop edges between two robots.
+    pub cross_robot_edges: usize,
+    /// Encounter edges (`Relation`s).
+    pub encounter_edges: usize,
+    /// Encounter edges the kernel left with less than a tenth of their weight: the
+    /// map disagrees with them by more than 9 standard deviations.
+    pub rejected_encounters: usize,
     pub secs: f64,
+}
+
+/// A measured pose between two scans of the graph, beside the loops it finds: an
+/// encounter. `b` is the pose of scan (chain_b, index_b) in the frame of scan
+/// (chain_a, index_a), with independent noise of these standard deviations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Relation {
+    pub a: (usize, usize),
+    pub b: (usize, usize),
+    pub z: Pose2,
+    pub sigma_xy_m: f64,
+    pub sigma_theta_rad: f64,
 }
 
 type Mat3 = [[f64; 3]; 3];
@@ -84,26 +115,76 @@ pub fn close_loops(
     config: &LoopsConfig,
     parallel: bool,
 ) -> (Vec<Pose2>, LoopStats) {
+    let (mut poses, stats) = close_team_loops(&[path], &[], lodometry, config, parallel);
+    (poses.pop().unwrap_or_default(), stats)
+}
+
+/// A team's paths after loop closing: `chains[c]` is robot c's path in scan order,
+/// and the result has a pose for each of its entries. `relations` are the
+/// encounters between scans of the chains.
+pub fn close_team_loops(
+    chains: &[&[PathScan]],
+    relations: &[Relation],
+    lodometry: &LodometryConfig,
+    config: &LoopsConfig,
+    parallel: bool,
+) -> (Vec<Vec<Pose2>>, LoopStats) {
     let started = Instant::now();
+    // The chains end to end: global index i is entry i - starts[c] of chain c.
+    let mut starts = Vec::with_capacity(chains.len() + 1);
+    let mut path: Vec<PathScan> = Vec::new();
+    let mut chain_of = Vec::new();
+    for (c, chain) in chains.iter().enumerate() {
+        starts.push(path.len());
+        path.extend_from_slice(chain);
+        chain_of.extend(std::iter::repeat(c).take(chain.len()));
+    }
+    starts.push(path.len());
+    let split = |poses: Vec<Pose2>| -> Vec<Vec<Pose2>> { starts.windows(2).map(|w| poses[w[0]..w[1]].to_vec()).collect() };
+    let path = &path[..];
     let n = path.len();
     let poses: Vec<Pose2> = path.iter().map(|p| p.world_from_robot).collect();
+    let global = |(c, i): (usize, usize)| (c < chains.len() && i < chains[c].len()).then(|| starts[c] + i);
+    let relations: Vec<(usize, usize, &Relation)> =
+        relations.iter().filter_map(|r| Some((global(r.a)?, global(r.b)?, r))).filter(|(a, b, _)| a != b).collect();
     if n < 3 {
-        return (poses, LoopStats::default());
+        return (split(poses), LoopStats::default());
     }
+    // Travel along each chain (none between the end of one and the start of the next).
     let mut travel = vec![0.0f64; n];
     for i in 1..n {
-        travel[i] = travel[i - 1] + poses[i - 1].between(&poses[i]).translation_norm();
+        let step = if chain_of[i] == chain_of[i - 1] { poses[i - 1].between(&poses[i]).translation_norm() } else { 0.0 };
+        travel[i] = travel[i - 1] + step;
     }
-    let mut keys = vec![0usize];
-    for i in 1..n {
-        let d = poses[*keys.last().unwrap_or(&0)].between(&poses[i]);
-        if d.translation_norm() >= config.keyframe_spacing_m || d.theta.abs() >= 0.5 || i == n - 1 {
-            keys.push(i);
+    // Nodes: each chain's first and last scan, and one per keyframe_spacing_m (or
+    // 0.5 rad) between.
+    let mut keys = Vec::new();
+    for w in starts.windows(2).filter(|w| w[1] > w[0]) {
+        let (first, end) = (w[0], w[1]);
+        keys.push(first);
+        for i in first + 1..end {
+            let d = poses[*keys.last().unwrap_or(&first)].between(&poses[i]);
+            if d.translation_norm() >= config.keyframe_spacing_m || d.theta.abs() >= 0.5 || i == end - 1 {
+                keys.push(i);
+            }
         }
     }
+    // The node nearest scan i along its chain (a chain's first and last scans are
+    // nodes, so it is one of the two around i).
+    let node_of = |i: usize| -> usize {
+        let k = keys.partition_point(|&key| key <= i) - 1;
+        if keys[k] == i || k + 1 == keys.len() || chain_of[keys[k + 1]] != chain_of[i] || i - keys[k] <= keys[k + 1] - i {
+            k
+        } else {
+            k + 1
+        }
+    };
 
     let mut sequence = Vec::with_capacity(keys.len());
     for k in 1..keys.len() {
+        if chain_of[keys[k - 1]] != chain_of[keys[k]] {
+            continue;
+        }
         let z = poses[keys[k - 1]].between(&poses[keys[k]]);
         let d = z.translation_norm();
         let sigma_t = 0.01 + config.sequence_sigma_m * d;
@@ -114,6 +195,21 @@ pub fn close_loops(
         info[2][2] = 1.0 / (sigma_r * sigma_r);
         sequence.push(Edge { a: k - 1, b: k, z, info, robust: false });
     }
+    // An encounter ties the nodes nearest its two scans, bridged to them along the
+    // paths (a few tenths of a metre at most).
+    let encounters: Vec<Edge> = relations
+        .iter()
+        .filter_map(|&(a, b, r)| {
+            let mut info = ZERO3;
+            info[0][0] = 1.0 / (r.sigma_xy_m * r.sigma_xy_m);
+            info[1][1] = info[0][0];
+            info[2][2] = 1.0 / (r.sigma_theta_rad * r.sigma_theta_rad);
+            let finite = info.iter().flatten().all(|v| v.is_finite());
+            let (ka, kb) = (node_of(a), node_of(b));
+            let z = poses[keys[ka]].between(&poses[a]) * r.z * poses[b].between(&poses[keys[kb]]);
+            (finite && ka != kb).then_some(Edge { a: ka, b: kb, z, info, robust: true })
+        })
+        .collect();
 
     // Each pass looks for loops on the path as the last one left it (the first, on
     // the filter's), so nodes it brought close enough get matched too. A node with
@@ -124,24 +220,31 @@ pub fn close_loops(
     let mut current = poses.clone();
     let mut loops: Vec<Edge> = Vec::new();
     let mut stats = LoopStats { keyframes: keys.len(), ..LoopStats::default() };
-    let mut linked = vec![false; keys.len()];
-    let mut failed: Vec<Option<(usize, Pose2, Pose2)>> = vec![None; keys.len()];
+    // Per node, [within its robot, across robots]: whether it has a loop edge, and
+    // the last match that failed.
+    let mut linked = vec![[false; 2]; keys.len()];
+    let mut failed: Vec<[Option<(usize, Pose2, Pose2)>; 2]> = vec![[None; 2]; keys.len()];
     let moved = |then: &Pose2, now: &Pose2| (then.x - now.x).hypot(then.y - now.y) > RETRY_AFTER_M;
+    let cross = |ka: usize, kb: usize| usize::from(chain_of[keys[ka]] != chain_of[keys[kb]]);
+    let mut solved = false;
     for _ in 0..config.passes {
-        let candidates: Vec<(usize, usize)> = candidates(path, &current, &travel, &keys, config)
+        let candidates: Vec<(usize, usize)> = candidates(path, &chain_of, &current, &travel, &keys, config)
             .into_iter()
             .filter(|&(ka, kb)| {
-                !linked[kb]
-                    && failed[kb].is_none_or(|(a, pa, pb)| {
+                let x = cross(ka, kb);
+                !linked[kb][x]
+                    && failed[kb][x].is_none_or(|(a, pa, pb)| {
                         a != ka || moved(&pa, &current[keys[ka]]) || moved(&pb, &current[keys[kb]])
                     })
             })
             .collect();
-        if candidates.is_empty() {
+        // (The encounters alone are worth one solve.)
+        if candidates.is_empty() && (solved || encounters.is_empty()) {
             break;
         }
         let try_match = |&(ka, kb): &(usize, usize)| {
-            match_node(path, &current, &travel, keys[ka], keys[kb], lodometry, config)
+            let span = chain_span(&starts, chain_of[keys[ka]]);
+            match_node(path, &current, &travel, span, keys[ka], keys[kb], lodometry, config)
                 .map(|(z, info)| Edge { a: ka, b: kb, z, info, robust: true })
         };
         let matched: Vec<Option<Edge>> =
@@ -149,21 +252,24 @@ pub fn close_loops(
         stats.matches_tried += candidates.len();
         let before = loops.len();
         for (&(ka, kb), edge) in candidates.iter().zip(matched) {
+            let x = cross(ka, kb);
             match edge {
                 Some(edge) => {
-                    linked[kb] = true;
+                    linked[kb][x] = true;
                     loops.push(edge);
                 }
-                None => failed[kb] = Some((ka, current[keys[ka]], current[keys[kb]])),
+                None => failed[kb][x] = Some((ka, current[keys[ka]], current[keys[kb]])),
             }
         }
-        if loops.len() == before {
+        if loops.len() == before && (solved || encounters.is_empty()) {
             break;
         }
+        solved = true;
         let mut nodes: Vec<Pose2> = keys.iter().map(|&i| current[i]).collect();
-        let edges: Vec<Edge> = sequence.iter().chain(&loops).copied().collect();
+        let edges: Vec<Edge> = sequence.iter().chain(&loops).chain(&encounters).copied().collect();
+        let held = held_nodes(keys.len(), &edges);
         for _ in 0..config.iterations {
-            let Some(step) = gauss_newton_step(&nodes, &edges) else { break };
+            let Some(step) = gauss_newton_step(&nodes, &edges, &held) else { break };
             let mut largest = 0.0f64;
             for (node, dx) in nodes.iter_mut().zip(&step) {
                 *node = Pose2::new(node.x + dx[0], node.y + dx[1], node.theta + dx[2]);
@@ -175,17 +281,76 @@ pub fn close_loops(
         }
         current = move_with_nodes(&poses, &travel, &keys, &old, &nodes);
     }
-    stats.loop_edges = loops.len();
+    stats.motion_edges = sequence.len();
+    stats.cross_robot_edges = loops.iter().filter(|e| cross(e.a, e.b) == 1).count();
+    stats.loop_edges = loops.len() - stats.cross_robot_edges;
+    stats.encounter_edges = encounters.len();
+    let nodes: Vec<Pose2> = keys.iter().map(|&i| current[i]).collect();
+    stats.rejected_encounters = encounters.iter().filter(|e| cauchy_weight(&nodes, e) < 0.1).count();
     stats.secs = started.elapsed().as_secs_f64();
-    (current, stats)
+    (split(current), stats)
 }
 
-/// For every other node, its nearest earlier node that is far enough back, in time
-/// and travel, and within reach where `poses` has them (every node costs more time
-/// and closes the loops no better); looked up in square buckets as wide as the
-/// reach. Pairs of indices into `keys`.
-fn candidates(path: &[PathScan], poses: &[Pose2], travel: &[f64], keys: &[usize], config: &LoopsConfig) -> Vec<(usize, usize)> {
-    let cell = config.max_distance_m.max(0.5);
+/// Global indices [first, end) of chain c.
+fn chain_span(starts: &[usize], c: usize) -> (usize, usize) {
+    (starts[c], starts[c + 1])
+}
+
+/// The nodes held fixed: node 0, and the first node of every part of the graph the
+/// edges do not tie to it (a robot that nothing joins to the rest keeps its frame).
+fn held_nodes(k: usize, edges: &[Edge]) -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..k).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for e in edges {
+        let (a, b) = (root(&mut parent, e.a), root(&mut parent, e.b));
+        if a != b {
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    (0..k).filter(|&i| root(&mut parent, i) == i).collect()
+}
+
+/// The residual of edge e at `nodes` and its Jacobians in the two nodes.
+fn residual(nodes: &[Pose2], e: &Edge) -> ([f64; 3], Mat3, Mat3) {
+    let (pa, pb) = (&nodes[e.a], &nodes[e.b]);
+    let (s, c) = pa.theta.sin_cos();
+    let (dx, dy) = (pb.x - pa.x, pb.y - pa.y);
+    let r = [c * dx + s * dy - e.z.x, -s * dx + c * dy - e.z.y, normalize_angle(pb.theta - pa.theta - e.z.theta)];
+    let ja = [[-c, -s, -s * dx + c * dy], [s, -c, -c * dx - s * dy], [0.0, 0.0, -1.0]];
+    let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
+    (r, ja, jb)
+}
+
+/// The Cauchy kernel's weight of a robust edge at `nodes` (1 for the others).
+fn cauchy_weight(nodes: &[Pose2], e: &Edge) -> f64 {
+    if !e.robust {
+        return 1.0;
+    }
+    let (r, ..) = residual(nodes, e);
+    let chi2 = dot(&r, &mat_vec(&e.info, &r));
+    1.0 / (1.0 + chi2 / CAUCHY_SCALE2)
+}
+
+/// For every other node, its nearest earlier node of the same robot that is far
+/// enough back, in time and travel, and its nearest node of any other robot, each
+/// within reach where `poses` has them (every node costs more time and closes the
+/// loops no better); looked up in square buckets as wide as the reach. Pairs of
+/// indices into `keys`.
+fn candidates(
+    path: &[PathScan],
+    chain_of: &[usize],
+    poses: &[Pose2],
+    travel: &[f64],
+    keys: &[usize],
+    config: &LoopsConfig,
+) -> Vec<(usize, usize)> {
+    let cell = config.max_distance_m.max(config.cross_robot_distance_m).max(0.5);
     let bucket = |p: &Pose2| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
     let mut buckets: std::collections::HashMap<(i64, i64), Vec<usize>> = std::collections::HashMap::new();
     for (ka, &a) in keys.iter().enumerate() {
@@ -193,26 +358,30 @@ fn candidates(path: &[PathScan], poses: &[Pose2], travel: &[f64], keys: &[usize]
     }
     (0..keys.len())
         .step_by(2)
-        .filter_map(|kb| {
+        .flat_map(|kb| {
             let (b, pb) = (keys[kb], poses[keys[kb]]);
             let (cx, cy) = bucket(&pb);
-            let mut best: Option<(f64, usize)> = None;
+            // [within the robot, across robots]
+            let mut best: [Option<(f64, usize)>; 2] = [None, None];
             for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
                 for &ka in buckets.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v.as_slice()) {
                     let a = keys[ka];
-                    if ka >= kb
-                        || path[b].stamp_secs - path[a].stamp_secs < config.min_separation_s
-                        || travel[b] - travel[a] < config.min_travel_m
+                    let x = usize::from(chain_of[a] != chain_of[b]);
+                    if x == 0
+                        && (ka >= kb
+                            || path[b].stamp_secs - path[a].stamp_secs < config.min_separation_s
+                            || travel[b] - travel[a] < config.min_travel_m)
                     {
                         continue;
                     }
                     let d = (poses[a].x - pb.x).hypot(poses[a].y - pb.y);
-                    if d <= config.max_distance_m && best.is_none_or(|(bd, bka)| (d, ka) < (bd, bka)) {
-                        best = Some((d, ka));
+                    let reach = if x == 0 { config.max_distance_m } else { config.cross_robot_distance_m };
+                    if d <= reach && best[x].is_none_or(|(bd, bka)| (d, ka) < (bd, bka)) {
+                        best[x] = Some((d, ka));
                     }
                 }
             }
-            best.map(|(_, ka)| (ka, kb))
+            best.into_iter().flatten().map(move |(_, ka)| (ka, kb))
         })
         .collect()
 }
@@ -245,12 +414,15 @@ fn blend(a: &Pose2, b: &Pose2, f: f64) -> Pose2 {
     Pose2::new(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.theta + f * normalize_angle(b.theta - a.theta))
 }
 
-/// Matches node b's scan against the path's map around node a: node b's pose in
-/// node a's frame and its information, if the match is good.
+/// Matches node b's scan against the map its chain (global indices `span`) drew
+/// around node a: node b's pose in node a's frame and its information, if the
+/// match is good.
+#[allow(clippy::too_many_arguments)]
 fn match_node(
     path: &[PathScan],
     poses: &[Pose2],
     travel: &[f64],
+    span: (usize, usize),
     a: usize,
     b: usize,
     lodometry: &LodometryConfig,
@@ -263,8 +435,9 @@ fn match_node(
         return None;
     }
     let search_points = every_nth(&points, SEARCH_POINTS);
-    let from = travel.partition_point(|&t| t < travel[a] - config.submap_span_m);
-    let to = travel.partition_point(|&t| t <= travel[a] + config.submap_span_m);
+    let chain = &travel[span.0..span.1];
+    let from = span.0 + chain.partition_point(|&t| t < travel[a] - config.submap_span_m);
+    let to = span.0 + chain.partition_point(|&t| t <= travel[a] + config.submap_span_m);
     let reach = MATCH_RANGE_M + config.window_m + 1.0;
     // Every SUBMAP_STEP-th scan of the span: neighbours overlap almost entirely.
     let scans: Vec<Vec<(f64, f64)>> = (from..to)
@@ -339,21 +512,16 @@ fn match_node(
     Some((poses[a].between(&matched), info))
 }
 
-/// One Gauss-Newton step for all nodes (node 0 held), or None if the system is
-/// singular.
-fn gauss_newton_step(nodes: &[Pose2], edges: &[Edge]) -> Option<Vec<[f64; 3]>> {
+/// One Gauss-Newton step for all nodes (the `held` ones fixed), or None if the
+/// system is singular.
+fn gauss_newton_step(nodes: &[Pose2], edges: &[Edge], held: &[usize]) -> Option<Vec<[f64; 3]>> {
     let k = nodes.len();
     let mut diag = vec![ZERO3; k];
     let mut upper = vec![ZERO3; k];
     let mut others: Vec<(usize, usize, Mat3)> = Vec::new();
     let mut rhs = vec![[0.0f64; 3]; k];
     for e in edges {
-        let (pa, pb) = (&nodes[e.a], &nodes[e.b]);
-        let (s, c) = pa.theta.sin_cos();
-        let (dx, dy) = (pb.x - pa.x, pb.y - pa.y);
-        let r = [c * dx + s * dy - e.z.x, -s * dx + c * dy - e.z.y, normalize_angle(pb.theta - pa.theta - e.z.theta)];
-        let ja = [[-c, -s, -s * dx + c * dy], [s, -c, -c * dx - s * dy], [0.0, 0.0, -1.0]];
-        let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
+        let (r, ja, jb) = residual(nodes, e);
         let mut info = e.info;
         if e.robust {
             let chi2 = dot(&r, &mat_vec(&info, &r));
@@ -383,13 +551,17 @@ fn gauss_newton_step(nodes: &[Pose2], edges: &[Edge]) -> Option<Vec<[f64; 3]>> {
             others.push((e.b, e.a, transpose(&off)));
         }
     }
-    // Node 0 held: a stiff prior on it fixes the graph's free frame.
-    for (d, row) in diag[0].iter_mut().enumerate() {
-        row[d] += 1e12;
+    // The held nodes: a stiff prior on each fixes its part's free frame.
+    for &h in held {
+        for (d, row) in diag[h].iter_mut().enumerate() {
+            row[d] += 1e12;
+        }
     }
     let system = BlockSystem { diag, upper, others };
     let mut step = system.solve(&rhs)?;
-    step[0] = [0.0; 3];
+    for &h in held {
+        step[h] = [0.0; 3];
+    }
     Some(step)
 }
 
@@ -564,11 +736,11 @@ fn inverse3(m: &Mat3) -> Option<Mat3> {
 }
 
 #[cfg(test)]
-mod tests {
+mod tests_support {
     use super::*;
 
     /// A ring corridor 2 m wide around a 16 × 8 m block.
-    fn walls() -> Vec<((f64, f64), (f64, f64))> {
+    pub fn walls() -> Vec<((f64, f64), (f64, f64))> {
         let rect = |x0: f64, y0: f64, x1: f64, y1: f64| {
             vec![((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))]
         };
@@ -578,7 +750,7 @@ mod tests {
     }
 
     /// End points (robot frame) of 181 beams over 180° from `pose`.
-    fn scan(pose: &Pose2, walls: &[((f64, f64), (f64, f64))]) -> Vec<(f64, f64)> {
+    pub fn scan(pose: &Pose2, walls: &[((f64, f64), (f64, f64))]) -> Vec<(f64, f64)> {
         (0..181)
             .filter_map(|k| {
                 let phi = -std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 180.0;
@@ -604,7 +776,7 @@ mod tests {
 
     /// The corridor's centre line once around and 10 m on, 0.1 m a pose, turning in
     /// place at the corners.
-    fn true_path() -> Vec<Pose2> {
+    pub fn true_path() -> Vec<Pose2> {
         let mut out = vec![Pose2::new(0.0, 0.0, 0.0)];
         let legs = [18.0, 10.0, 18.0, 10.0, 10.0];
         for (leg, &length) in legs.iter().enumerate() {
@@ -623,7 +795,7 @@ mod tests {
     }
 
     /// The path at `poses` with `scans`, one every 0.1 s.
-    fn path_of<'a>(poses: &[Pose2], scans: &'a [Vec<(f64, f64)>]) -> Vec<PathScan<'a>> {
+    pub fn path_of<'a>(poses: &[Pose2], scans: &'a [Vec<(f64, f64)>]) -> Vec<PathScan<'a>> {
         poses
             .iter()
             .zip(scans)
@@ -631,6 +803,12 @@ mod tests {
             .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
             .collect()
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::*;
+    use super::*;
 
     fn error_at_revisit(path: &[Pose2], truth: &[Pose2], i: usize) -> (f64, f64) {
         let e = truth[0].between(&truth[i]).between(&path[0].between(&path[i]));
@@ -682,5 +860,68 @@ mod tests {
         let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &LoopsConfig::default(), true);
         assert_eq!(stats.loop_edges, 0);
         assert_eq!(closed, truth);
+    }
+}
+
+#[cfg(test)]
+mod team_tests {
+    use super::tests_support::*;
+    use super::*;
+
+    #[test]
+    fn a_robot_put_in_the_map_off_by_a_bad_join_is_moved_into_place() {
+        // Robot A drives the ring's first half, robot B the rest; B entered the map
+        // 0.3 m and 2° off (a noisy join). Its scans match A's map where the paths
+        // meet and where B comes back past A's start: B moves onto the truth.
+        let walls = walls();
+        let truth = true_path();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        let m = 300;
+        // The error at B's first pose: 0.1 m along, 0.15 m across, 1.7° in heading.
+        let off = truth[m] * Pose2::new(0.1, -0.15, 0.03) * truth[m].inverse();
+        let b_poses: Vec<Pose2> = truth[m..].iter().map(|p| off * *p).collect();
+        let a = path_of(&truth[..m], &scans[..m]);
+        let b = path_of(&b_poses, &scans[m..]);
+        let (closed, stats) = close_team_loops(&[&a, &b], &[], &LodometryConfig::default(), &LoopsConfig::default(), true);
+        let before = b_poses.iter().zip(&truth[m..]).map(|(p, t)| (p.x - t.x).hypot(p.y - t.y)).fold(0.0, f64::max);
+        assert!(before > 0.4, "the test's error is too small: {before:.3} m");
+        assert!(stats.cross_robot_edges >= 3, "{stats:?}");
+        assert_eq!(closed[0].len(), m);
+        let worst = closed[1].iter().zip(&truth[m..]).map(|(p, t)| (p.x - t.x).hypot(p.y - t.y)).fold(0.0, f64::max);
+        // Across the corridor and in heading B is back on the truth; along it the
+        // walls cannot tell, and some of the error stays where no corner is in sight.
+        let errors: Vec<Pose2> = closed[1].iter().zip(&truth[m..]).map(|(p, t)| t.between(p)).collect();
+        let across = errors.iter().map(|e| e.y.abs()).fold(0.0, f64::max);
+        let heading = errors.iter().map(|e| e.theta.abs()).fold(0.0, f64::max);
+        assert!(across < 0.03 && heading < 0.005, "B {across:.3} m across, {heading:.4} rad off; {stats:?}");
+        assert!(worst < before / 2.0, "B still {worst:.3} m off (was {before:.3}); {stats:?}");
+        // A, the map's frame, gives a little along its corridors where B pulls.
+        let worst_a = closed[0].iter().zip(&truth[..m]).map(|(p, t)| (p.x - t.x).hypot(p.y - t.y)).fold(0.0, f64::max);
+        assert!(worst_a < worst, "A moved {worst_a:.3} m");
+    }
+
+    #[test]
+    fn an_encounter_ties_two_robots_and_a_robot_tied_to_nothing_keeps_its_frame() {
+        // Two short paths 30 m apart never overlap: no match ties them. An encounter
+        // puts B where it says (B was 0.1 m from there); without one, B stays as it was.
+        let walls = walls();
+        let truth: Vec<Pose2> = true_path().into_iter().take(60).collect();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        let far = Pose2::new(30.0, 0.0, 0.0);
+        let seen_from = |i: usize| truth[i].between(&(far * truth[i]));
+        let b_poses: Vec<Pose2> = truth.iter().map(|p| far * *p).collect();
+        let (a, b) = (path_of(&truth, &scans), path_of(&b_poses, &scans));
+        let config = LoopsConfig::default();
+        let (alone, stats) = close_team_loops(&[&a, &b], &[], &LodometryConfig::default(), &config, false);
+        assert_eq!(stats.cross_robot_edges + stats.encounter_edges, 0);
+        assert_eq!(alone[1], b_poses);
+        // B's scan 10 seen from A's scan 10, 0.1 m nearer than the paths have it.
+        let z = seen_from(10) * Pose2::new(-0.1, 0.0, 0.0);
+        let seen = Relation { a: (0, 10), b: (1, 10), z, sigma_xy_m: 0.03, sigma_theta_rad: 0.02 };
+        let (tied, stats) = close_team_loops(&[&a, &b], &[seen], &LodometryConfig::default(), &config, false);
+        assert_eq!((stats.encounter_edges, stats.rejected_encounters), (1, 0), "{stats:?}");
+        let got = z.between(&tied[0][10].between(&tied[1][10]));
+        assert!(got.translation_norm() < 2e-3 && got.theta.abs() < 1e-3, "{got:?}");
+        assert_eq!(tied[0], alone[0], "A holds the map's frame");
     }
 }

@@ -360,8 +360,7 @@ impl Taker<'_> {
             }
             Some(j) => {
                 let increment = self.motion_poses[j].between(&pose);
-                let d = &self.config.decimation;
-                if increment.translation_norm() < d.min_distance_m && increment.theta.abs() < d.min_rotation_rad {
+                if !self.config.decimation.keeps(&increment, 0.0, 0.0) {
                     return;
                 }
                 Motion::Forward(increment)

@@ -477,3 +477,140 @@ fn a_team_map_drawn_along_the_way_equals_one_drawn_at_the_end() {
     let (cells, ..) = once.draw_best_map().to_dense();
     assert!(cells.iter().filter(|&&l| l < 0.0).count() > 1000, "the drawn map has free space");
 }
+
+/// Largest position error of robot r's trajectory against the truth, each scan
+/// judged by its place in the log (its stamp may lie).
+fn worst_error_by_index(mapper: &TeamMapper, r: usize, name: &str) -> f64 {
+    let traj = mapper.trajectory(r);
+    assert!(!traj.is_empty(), "{name} has no trajectory");
+    traj.iter()
+        .map(|&(i, _, pose)| {
+            let want = truth(name, i as f64 / RATE_HZ);
+            (pose.x - want.x).hypot(pose.y - want.y)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Robot data whose stamps go as Intel's do: every 7th scan stamped 0.35 s before
+/// the scan before it, and every 5th with the stamp of the one before it.
+fn jittered(mut d: TeamRobotData) -> TeamRobotData {
+    for k in 1..d.records.len() {
+        let before = d.records[k - 1].stamp_secs;
+        let r = &mut d.records[k];
+        if k % 7 == 3 {
+            r.stamp_secs = before - 0.35;
+        } else if k % 5 == 1 {
+            r.stamp_secs = before;
+        }
+        r.scan.stamp_secs = r.stamp_secs;
+    }
+    d
+}
+
+#[test]
+fn stamps_that_go_back_or_repeat_keep_each_robots_own_order() {
+    // A global sort by stamp would hand the filter b's scan k + 1 before scan k (the
+    // Intel log as a team panicked so); each robot's scans must go in file order.
+    let walls = corridor();
+    let data = vec![
+        robot_data("a", &walls, vec![seen("a", "b", 23.0), seen("a", "b", 25.0)]),
+        jittered(robot_data("b", &walls, vec![seen("b", "c", 2.0)])),
+        jittered(robot_data("c", &walls, vec![])),
+    ];
+    let backwards = data[1].records.windows(2).filter(|w| w[1].stamp_secs < w[0].stamp_secs).count();
+    let repeated = data[1].records.windows(2).filter(|w| w[1].stamp_secs == w[0].stamp_secs).count();
+    assert!(backwards > 10 && repeated > 10, "{backwards} backwards, {repeated} repeated");
+    let n = (DURATION_S * RATE_HZ) as usize;
+    for parallel in [false, true] {
+        let mut config = Config::default();
+        config.filter.particles = 20;
+        config.filter.parallel = parallel;
+        let mut mapper = TeamMapper::new(data.clone(), spec(), config).unwrap();
+        while !mapper.done() {
+            mapper.step(50);
+        }
+        for (r, name) in ["a", "b", "c"].iter().enumerate() {
+            let traj = mapper.trajectory(r);
+            assert_eq!(traj.iter().map(|x| x.0).collect::<Vec<_>>(), (0..n).collect::<Vec<_>>(), "{name}: every scan, in file order");
+            // The bound of the tests above, plus what a stamp 0.35 s off at 0.5 m/s
+            // puts into a join (c joins at a scan nearest in stamp, not in time).
+            let worst = worst_error_by_index(&mapper, r, name);
+            assert!(worst < 0.35 + 0.5 * 0.35, "{name}: worst position error {worst:.3} m");
+        }
+        mapper.close_loops().unwrap();
+        assert_eq!(mapper.trajectory(1).len(), n);
+    }
+}
+
+#[test]
+fn a_detection_of_a_robot_whose_log_starts_later() {
+    // b's log starts at 10 s. a sees it at 4 s (b has no scan within [team]
+    // join_time_s: reported, not used) and at 9.6 s (b joins at its first scan).
+    let walls = corridor();
+    let mut b = robot_data("b", &walls, vec![]);
+    b.records.drain(..(10.0 * RATE_HZ) as usize);
+    let data = vec![robot_data("a", &walls, vec![seen("a", "b", 4.0), seen("a", "b", 9.6)]), b];
+    let mut s = spec();
+    s.initial_poses.clear();
+    let mut config = Config::default();
+    config.filter.particles = 10;
+    let mut mapper = TeamMapper::new(data, s, config).unwrap();
+    while !mapper.done() {
+        mapper.step(100);
+    }
+    let e = mapper.encounters();
+    assert_eq!(e[0].outcome, Outcome::Unused);
+    assert!(e[0].note.as_deref().is_some_and(|n| n.contains("no scan within")), "{:?}", e[0].note);
+    assert_eq!(e[1].outcome, Outcome::Joined);
+    let b = &mapper.reports()[1];
+    let n = ((DURATION_S - 10.0) * RATE_HZ) as usize;
+    assert_eq!(b.in_map, Some((0, n - 1)));
+    // b's first scan is its 10 s pose: judge it against the truth shifted so.
+    let worst = mapper
+        .trajectory(1)
+        .iter()
+        .map(|&(i, _, p)| {
+            let want = truth("b", 10.0 + i as f64 / RATE_HZ);
+            (p.x - want.x).hypot(p.y - want.y)
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 0.35, "b: worst position error {worst:.3} m");
+}
+
+#[test]
+fn the_team_back_end_ties_the_encounters_and_rejects_a_wrong_one() {
+    // a's second sighting of b (25 s, both in the map) comes back 2 m off. The back
+    // end's graph holds it as an encounter edge, but its kernel leaves it without
+    // weight: the closed paths are those closed without it. (Here the robots' paths
+    // barely overlap: c is tied to the others by one encounter and no match, and the
+    // closed paths are only held to the filter tests' bound.)
+    let walls = corridor();
+    let mut wrong = seen("a", "b", 25.0);
+    wrong.observed_in_observer = wrong.observed_in_observer * Pose2::new(2.0, 0.0, 0.0);
+    let with = |second: RobotSeen| {
+        vec![
+            robot_data("a", &walls, vec![seen("a", "b", 23.0), second]),
+            robot_data("b", &walls, vec![seen("b", "c", 2.0)]),
+            robot_data("c", &walls, vec![]),
+        ]
+    };
+    let closed = |data: Vec<TeamRobotData>| {
+        let mut mapper = run(TeamMode::Virtual, data);
+        let stats = mapper.close_loops().expect("[loops] is on by default");
+        (mapper, stats)
+    };
+    let (right, right_stats) = closed(with(seen("a", "b", 25.0)));
+    let (bad, bad_stats) = closed(with(wrong));
+    for stats in [&right_stats, &bad_stats] {
+        // a-b twice and b-c: every encounter between two robots in the map.
+        assert_eq!(stats.encounter_edges, 3, "{stats:?}");
+        assert!(stats.motion_edges > 20, "{stats:?}");
+    }
+    assert_eq!(right_stats.rejected_encounters, 0, "{right_stats:?}");
+    assert_eq!(bad_stats.rejected_encounters, 1, "{bad_stats:?}");
+    for (r, name) in ["a", "b", "c"].iter().enumerate() {
+        let (good, worse) = (worst_error(&right, r, name), worst_error(&bad, r, name));
+        assert!(good < 0.35, "{name}: worst position error {good:.3} m after closing");
+        assert!(worse < good + 0.05, "{name}: the wrong detection bent the paths: {worse:.3} m against {good:.3} m");
+    }
+}

@@ -7,7 +7,12 @@ One cycle of the node (`Node.cycle`), each step bounded:
 4. run the team filter for at most `cycle_budget_s`;
 5. write and fsync the logs' new lines (a batch);
 6. ask teammates for records known to be missing (a gap, a silent robot, a start from scratch);
-7. every `publish_period_s`: publish the map, the joined robots' poses and the encounters; write status.json.
+7. every `publish_period_s`: publish the map, the joined robots' poses, their map -> odom transforms and
+   the encounters; write status.json.
+
+Once all data is in and the filter is done, the whole team's loops are closed in one
+pose graph (`[loops]`), as `fleetslam team` does, and the closed map and trajectories
+are written and published.
 
 The watermark: the team filter must see the records in the order the complete logs
 would give (see the engine's ``TeamMapper::incremental``), so a record is released
@@ -166,6 +171,7 @@ class Node:
         self.done_at: Optional[float] = None
         self.t_done: Optional[float] = None
         self.map_payload: Optional[bytes] = None
+        self.loops: Optional[Dict[str, Any]] = None
         self._next_publish = now
         self._next_sync = now
         self._next_catchup = now
@@ -451,6 +457,8 @@ class Node:
             self.mapper.step(STEP_EVENTS)
             worked = True
             if self.mapper.done:
+                # The whole team's loops closed in one graph, as `fleetslam team` does.
+                self.loops = self.mapper.close_loops()
                 self.done_at = time.monotonic()
                 self.t_done = time.perf_counter()
                 self._write_results()
@@ -504,6 +512,15 @@ class Node:
                     poses[rep["name"]] = [float(v) for v in causal[-1]]
         return poses
 
+    def _map_from_odom(self) -> Dict[str, List[float]]:
+        """Each joined robot's map -> <robot>/odom transform (x, y, theta)."""
+        out = {}
+        for i, rep in enumerate(self.mapper.reports()):
+            t = self.mapper.map_from_odom(i) if rep["joined"] else None
+            if t is not None:
+                out[rep["name"]] = [float(v) for v in t]
+        return out
+
     def _encounters(self) -> List[Dict[str, Any]]:
         return [{k: e[k] for k in ("stamp", "observer", "observed", "instance", "outcome")}
                 for e in self.mapper.encounters() if e["outcome"] in ("joined", "weighed")]
@@ -514,7 +531,8 @@ class Node:
         self._map_publisher.put(self.map_payload)
         self._state_publisher.put(json.dumps({
             "v": wire.PROTOCOL, "team": self.opts.team, "node": self.opts.robot, "sent": time.time(),
-            "poses": self._poses(), "encounters": self._encounters(), "done": self.mapper.done,
+            "poses": self._poses(), "map_from_odom": self._map_from_odom(), "encounters": self._encounters(),
+            "done": self.mapper.done,
         }).encode("utf-8"))
         self._write_status()
 
@@ -576,6 +594,7 @@ class Node:
         run["settings"] = self.opts.settings()
         run["config"] = self.config
         run["interrupted"] = not self.mapper.done
+        run["loops"] = self.loops
         (self.outdir / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
         # Publish-to-fsynced-in-this-log latency of every teammate record, for benchmarks.
         np.save(self.outdir / "latencies_s.npy", np.asarray(self.latencies_s, dtype=np.float64))

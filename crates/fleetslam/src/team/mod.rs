@@ -34,12 +34,16 @@ use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::slam::{chain_by_motion, odometry_moves, records_of, scan_records, ScanRecord, SlamError};
-use crate::frontend::{Lodometry, LodometryStats};
+use crate::frontend::{select_points, Lodometry, LodometryStats};
+use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
+
+mod queue;
+pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
 
 /// A robot's radius when the data does not say (team.toml `robot_radius_m`).
 pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.2;
@@ -382,14 +386,19 @@ impl Robot {
     }
 }
 
-/// (stamp, kind: 0 detection, 1 scan; robot, index in the robot's file order or
-/// the encounter's index) and the event.
-type EventKey = (f64, u8, usize, usize, Event);
-
 #[derive(Clone, Copy, Debug)]
 enum Event {
     Detection { robot: usize, encounter: usize },
     Scan { robot: usize, index: usize },
+}
+
+impl From<Key> for Event {
+    fn from(k: Key) -> Self {
+        match k.kind {
+            Kind::Detection => Event::Detection { robot: k.robot, encounter: k.index },
+            Kind::Scan => Event::Scan { robot: k.robot, index: k.index },
+        }
+    }
 }
 
 /// One filter update, for the bounded-time benchmark.
@@ -422,9 +431,9 @@ pub struct TeamMapper {
     robots: Vec<Robot>,
     encounters: Vec<Encounter>,
     events: Vec<Event>,
-    /// Events pushed since the last step, with their order key (stamp, kind, robot,
-    /// index): sorted and appended to `events` by the next step.
-    pushed: Vec<EventKey>,
+    /// Events pushed since the last step, each robot's in its file order: merged by
+    /// time and appended to `events` by the next step.
+    pushed: OrderedMultiQueue,
     /// More data may be pushed (an incremental mapper before `finish`).
     open: bool,
     next_event: usize,
@@ -440,6 +449,9 @@ pub struct TeamMapper {
     drawn: std::sync::Mutex<Option<DrawnMap>>,
     /// Joins waiting for the observed robot's scans around their encounter.
     deferred: Vec<(usize, InstanceKind, usize)>,
+    /// Each robot's path after the team's loop closing (`close_loops`), until more
+    /// events are read.
+    closed: Option<Vec<InstancePath>>,
     pub warnings: Vec<String>,
 }
 
@@ -464,16 +476,16 @@ impl TeamMapper {
             }
         }
         mapper.finish();
-        mapper.sort_pushed();
+        mapper.merge_pushed();
         Ok(mapper)
     }
 
     /// A team filter fed piece by piece (a networked node): a fixed team of robots
     /// with no data yet. Push each robot's scans and detections with `push_scan` /
     /// `push_detection` (or `push_log`); the events pushed between two steps form a
-    /// batch, sorted by (stamp, detections before scans, robot, file order) as the
-    /// complete logs would be. Batches must come in time order (every event of a
-    /// batch after every event of the batches before), and each robot's data in its
+    /// batch, merged by time with each robot's events in its file order (`queue.rs`),
+    /// as the complete logs would be. Batches must come in time order (every event of
+    /// a batch after every event of the batches before), and each robot's data in its
     /// file order; then the filter sees the events in the order `new` gives them,
     /// and with the same config reaches the same map. `end_robot` marks a robot's
     /// data complete, `finish` all of it (then the queues drain). `has_odometry`:
@@ -498,11 +510,12 @@ impl TeamMapper {
                 return Err(TeamError::MissingInitialPoses(missing.join(", ")));
             }
         }
+        let pushed = OrderedMultiQueue::new(names.len());
         let robots = names.into_iter().map(|n| Robot::new(n, &config, has_odometry)).collect();
         let filter = ParticleFilter::new(&config);
         Ok(TeamMapper {
             events: Vec::new(),
-            pushed: Vec::new(),
+            pushed,
             open: true,
             config,
             spec,
@@ -517,6 +530,7 @@ impl TeamMapper {
             update_log: Vec::new(),
             drawn: std::sync::Mutex::new(None),
             deferred: Vec::new(),
+            closed: None,
             warnings: Vec::new(),
         })
     }
@@ -536,7 +550,7 @@ impl TeamMapper {
         let i = robot.records.len();
         let stamp = record.stamp_secs;
         robot.records.push(record);
-        self.pushed.push((stamp, 1, r, i, Event::Scan { robot: r, index: i }));
+        self.pushed.push(Key { stamp: Stamp(stamp), kind: Kind::Scan, robot: r, index: i });
         Ok(())
     }
 
@@ -558,7 +572,7 @@ impl TeamMapper {
         };
         match &note {
             Some(n) => self.warnings.push(n.clone()),
-            None => self.pushed.push((seen.stamp_secs, 0, r, e, Event::Detection { robot: r, encounter: e })),
+            None => self.pushed.push(Key { stamp: Stamp(seen.stamp_secs), kind: Kind::Detection, robot: r, index: e }),
         }
         self.encounters.push(Encounter {
             stamp_secs: seen.stamp_secs,
@@ -618,15 +632,10 @@ impl TeamMapper {
         self.events.len() - self.next_event + self.pushed.len()
     }
 
-    /// The pushed batch in the order of the complete logs, after the events before.
-    fn sort_pushed(&mut self) {
-        if self.pushed.is_empty() {
-            return;
-        }
-        // Time order; at one stamp, detections before scans (so a detection is
-        // attached to the scan taken with it), then robot and file order.
-        self.pushed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)).then(a.3.cmp(&b.3)));
-        self.events.extend(self.pushed.drain(..).map(|e| e.4));
+    /// The pushed batch merged by time (each robot's events in its file order, see
+    /// `queue.rs`), after the events before.
+    fn merge_pushed(&mut self) {
+        self.events.extend(self.pushed.drain().map(Event::from));
     }
 
     pub fn config(&self) -> &Config {
@@ -654,9 +663,10 @@ impl TeamMapper {
     /// returns how many events were read.
     /// An incremental mapper stops at the end of what was pushed until `finish`.
     pub fn step(&mut self, max_work: usize) -> usize {
-        self.sort_pushed();
+        self.merge_pushed();
         let start = self.next_event;
         let end = (start + max_work).min(self.events.len());
+        let updates_before = self.update_log.len();
         if self.config.filter.parallel && self.config.input.motion == MotionSource::Lodometry && start < end {
             self.read_beside_front_ends(end);
         }
@@ -682,6 +692,9 @@ impl TeamMapper {
             } else {
                 break;
             }
+        }
+        if self.next_event != start || self.update_log.len() != updates_before {
+            self.closed = None;
         }
         self.next_event - start
     }
@@ -775,6 +788,7 @@ impl TeamMapper {
     fn on_scan(&mut self, r: usize, i: usize) {
         let sensor = &self.config.sensor;
         let team = &self.config.team;
+        let team_of_one = self.robots.len() == 1;
         let robot = &mut self.robots[r];
         let record = &robot.records[i];
         // The robots this one saw lately.
@@ -799,12 +813,11 @@ impl TeamMapper {
         robot.stamps.push(record.stamp_secs);
         robot.motion_poses.push(pose);
         if let Some(&last) = robot.kept.last() {
-            let d = &self.config.decimation;
             let increment = robot.motion_poses[last].between(&pose);
-            let moved = increment.translation_norm() >= d.min_distance_m || increment.theta.abs() >= d.min_rotation_rad;
-            let wait = self.config.team.stationary_update_s;
-            let stood = wait > 0.0 && record.stamp_secs - robot.stamps[last] >= wait;
-            if !moved && !stood {
+            // A robot standing still gets its updates while teammates move; a team
+            // of one decimates as one robot does.
+            let stationary_s = if team_of_one { 0.0 } else { team.stationary_update_s };
+            if !self.config.decimation.keeps(&increment, record.stamp_secs - robot.stamps[last], stationary_s) {
                 return;
             }
         }
@@ -1183,6 +1196,9 @@ impl TeamMapper {
     /// The best particle's map, with whole beams: its own map when the particles
     /// trace whole beams, else drawn anew (`draw_best_map`).
     pub fn best_map(&self) -> TiledGrid {
+        if let Some(closed) = &self.closed {
+            return self.draw_closed_map(closed);
+        }
         if self.config.grid.particle_free_m.is_infinite() {
             return self.filter.best().map.clone();
         }
@@ -1220,6 +1236,121 @@ impl TeamMapper {
         self.filter.grid_memory()
     }
 
+    /// The map drawn with whole beams along the closed paths: every update in the
+    /// order the filter made it, each scan as the filter took it (the robots it saw
+    /// masked out) at its closed pose.
+    fn draw_closed_map(&self, closed: &[InstancePath]) -> TiledGrid {
+        let grid = &self.config.grid;
+        let mut map = TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
+        for u in &self.update_log {
+            let i = self.robots[u.robot].kept[u.kept] as u32;
+            let path = &closed[u.robot];
+            if let Ok(k) = path.binary_search_by_key(&i, |x| x.0) {
+                integrate_scan(&mut map, grid, &path[k].1, &self.kept_scan(u.robot, u.kept));
+            }
+        }
+        map
+    }
+
+    /// Closes the loops of the whole team in one pose graph (`[loops]`, see
+    /// `loops.rs`): a chain per robot along the best particle's paths of both its
+    /// instances, loop edges within and across robots, and an edge for every
+    /// encounter between two robots in the map (detector noise from team.toml). The
+    /// trajectories and the map are then the closed paths', until more events are
+    /// read. None if `[loops] enabled` is off.
+    pub fn close_loops(&mut self) -> Option<LoopStats> {
+        if !self.config.loops.enabled {
+            return None;
+        }
+        let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.filter_path(r)).collect();
+        let points: Vec<Vec<Vec<(f64, f64)>>> = paths
+            .iter()
+            .enumerate()
+            .map(|(r, path)| {
+                path.iter()
+                    .map(|&(i, _)| match self.kept_position(r, i as usize) {
+                        Some(p) => select_points(&self.kept_scan(r, p), &self.config.lodometry),
+                        None => Vec::new(),
+                    })
+                    .collect()
+            })
+            .collect();
+        let chains: Vec<Vec<PathScan>> = paths
+            .iter()
+            .zip(&points)
+            .enumerate()
+            .map(|(r, (path, points))| {
+                path.iter()
+                    .zip(points)
+                    .map(|(&(i, pose), points)| PathScan {
+                        world_from_robot: pose,
+                        stamp_secs: self.robots[r].stamps[i as usize],
+                        points_in_robot: points,
+                    })
+                    .collect()
+            })
+            .collect();
+        let relations = self.encounter_relations(&paths);
+        let chain_refs: Vec<&[PathScan]> = chains.iter().map(|c| c.as_slice()).collect();
+        let (poses, stats) =
+            close_team_loops(&chain_refs, &relations, &self.config.lodometry, &self.config.loops, self.config.filter.parallel);
+        self.closed = Some(
+            paths.iter().zip(poses).map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect()).collect(),
+        );
+        Some(stats)
+    }
+
+    /// Robot r's path on the best particle, both instances, in scan order.
+    fn filter_path(&self, r: usize) -> InstancePath {
+        let (causal, acausal) = self.filter_instance_paths(r);
+        let mut path: InstancePath = acausal.into_iter().chain(causal).collect();
+        path.sort_by_key(|x| x.0);
+        path.dedup_by_key(|x| x.0);
+        path
+    }
+
+    /// The kept position of robot r's scan i, if it was kept.
+    fn kept_position(&self, r: usize, i: usize) -> Option<usize> {
+        self.robots[r].kept.binary_search(&i).ok()
+    }
+
+    /// Every encounter between two robots whose paths have a scan near its time, as
+    /// a relation between those scans: the observer's motion from its scan to the
+    /// encounter, the measurement, and the observed robot's motion from the
+    /// encounter to its scan.
+    fn encounter_relations(&self, paths: &[InstancePath]) -> Vec<Relation> {
+        let (sxy, sth) = (self.spec.detector_sigma_xy_m, self.spec.detector_sigma_theta_rad);
+        if !(sxy > 0.0 && sth > 0.0) {
+            return Vec::new();
+        }
+        let tolerance = self.config.team.join_time_s + self.config.team.stationary_update_s;
+        let nearest = |r: usize, t: f64| -> Option<usize> {
+            let robot = &self.robots[r];
+            let path = &paths[r];
+            let k = path.partition_point(|x| robot.stamps[x.0 as usize] < t);
+            [k.checked_sub(1), (k < path.len()).then_some(k)]
+                .into_iter()
+                .flatten()
+                .min_by(|&a, &b| {
+                    let d = |j: usize| (robot.stamps[path[j].0 as usize] - t).abs();
+                    d(a).total_cmp(&d(b))
+                })
+                .filter(|&j| (robot.stamps[path[j].0 as usize] - t).abs() <= tolerance)
+        };
+        self.encounters
+            .iter()
+            .filter_map(|e| {
+                let q = e.observed?;
+                let (ja, jb) = (nearest(e.observer, e.stamp_secs)?, nearest(q, e.stamp_secs)?);
+                let (observer, observed) = (&self.robots[e.observer], &self.robots[q]);
+                let (ia, ib) = (paths[e.observer][ja].0 as usize, paths[q][jb].0 as usize);
+                let to_t = observer.motion_poses[ia].between(&observer.motion_at(e.stamp_secs));
+                let from_t = observed.motion_at(e.stamp_secs).between(&observed.motion_poses[ib]);
+                Some(Relation { a: (e.observer, ja), b: (q, jb), z: to_t * e.pose * from_t, sigma_xy_m: sxy, sigma_theta_rad: sth })
+            })
+            .collect()
+    }
+
     /// The robots' front ends' counts and times together, when they run.
     pub fn lodometry_stats(&self) -> Option<LodometryStats> {
         let mut front_ends = self.robots.iter().filter_map(|r| r.front_end.as_ref().map(|f| f.stats()));
@@ -1243,7 +1374,22 @@ impl TeamMapper {
 
     /// The best particle's path of robot r's causal and acausal instances (scan index,
     /// pose), each in the order the instance drove it.
+    /// After `close_loops`, the closed poses.
     pub fn instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
+        let (mut causal, mut acausal) = self.filter_instance_paths(r);
+        if let Some(closed) = &self.closed {
+            let closed = &closed[r];
+            for (i, pose) in causal.iter_mut().chain(acausal.iter_mut()) {
+                if let Ok(k) = closed.binary_search_by_key(i, |x| x.0) {
+                    *pose = closed[k].1;
+                }
+            }
+        }
+        (causal, acausal)
+    }
+
+    /// The best particle's paths of robot r's instances, as the filter has them.
+    fn filter_instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
         let best = self.filter.best();
         let robot = &self.robots[r];
         let path = |c: &Option<Cursor>| {
@@ -1258,14 +1404,22 @@ impl TeamMapper {
     /// taken the last kept one (the scans after it were skipped by decimation); the
     /// skipped scans are chained by the motion source.
     pub fn trajectory(&self, r: usize) -> Vec<(usize, f64, Pose2)> {
-        let (causal, acausal) = self.instance_paths(r);
-        let mut path: Vec<(u32, Pose2)> = acausal.into_iter().chain(causal).collect();
-        path.sort_by_key(|x| x.0);
-        path.dedup_by_key(|x| x.0);
+        let path = match &self.closed {
+            Some(closed) => closed[r].clone(),
+            None => self.filter_path(r),
+        };
         let robot = &self.robots[r];
         let Some((first, last)) = self.span(r, &path) else { return Vec::new() };
         let poses = chain_by_motion(&robot.motion_poses, &path);
         (first..=last).map(|i| (i, robot.stamps[i], poses[i])).collect()
+    }
+
+    /// The transform from robot r's odometry frame into the map at its last scan in
+    /// the map: pose_in_map · odometry⁻¹ (ROS's `map -> <robot>/odom`), None while it
+    /// is not in the map. After `close_loops`, the closed path's.
+    pub fn map_from_odom(&self, r: usize) -> Option<Pose2> {
+        let &(i, _, pose) = self.trajectory(r).last()?;
+        Some(pose * self.robots[r].records[i].odom.inverse())
     }
 
     /// Scan index range [first, last] of robot r that entered the map (see
