@@ -185,8 +185,12 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
     assert r.returncode == 0, r.stderr
     offline = json.loads((off / "run.json").read_text())
     assert all(v["joined"] for v in offline["robots"].values())
+    # The nodes close the team's loops at the end as `fleetslam team` does.
+    edges = {k: v for k, v in offline["loops"].items() if k != "secs"}
+    assert edges["encounter_edges"] > 0 and edges["motion_edges"] > 0, edges
     for i, d in enumerate(data):
         assert sorted(runs[i]["mapper"]["joined"]) == ROBOTS
+        assert {k: v for k, v in runs[i]["loops"].items() if k != "secs"} == edges, f"node {i}: another graph"
         assert (d / "node" / "map.pgm").read_bytes() == (off / "map.pgm").read_bytes(), f"node {i}: map differs"
         for robot in ROBOTS:
             assert (d / "node" / "trajectories" / f"{robot}.tum").read_text() == \

@@ -77,6 +77,9 @@ def test_virtual_mode_maps_all_of_b_and_writes_every_output(team_dir: Path, tmp_
     # The robots' front ends together: every scan of both robots went through one.
     front = run["lodometry"]
     assert front["scans"] == sum(r["scans"] for r in run["robots"].values()) and front["ms_per_scan_mean"] > 0
+    # The team back end: both robots' chains, tied by the one encounter.
+    loops = run["loops"]
+    assert loops["encounter_edges"] == 1 and loops["rejected_encounters"] == 0 and loops["motion_edges"] > 10, loops
     stamps, _ = read_tum(out / "trajectories" / "b.tum")
     assert len(stamps) == SCANS and stamps[0] == pytest.approx(1000.0 + LAG_S)
     rows = list(csv.DictReader(open(out / "encounters.csv")))

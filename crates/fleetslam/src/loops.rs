@@ -137,7 +137,7 @@ pub fn close_team_loops(
     for (c, chain) in chains.iter().enumerate() {
         starts.push(path.len());
         path.extend_from_slice(chain);
-        chain_of.extend(std::iter::repeat(c).take(chain.len()));
+        chain_of.extend(std::iter::repeat_n(c, chain.len()));
     }
     starts.push(path.len());
     let split = |poses: Vec<Pose2>| -> Vec<Vec<Pose2>> { starts.windows(2).map(|w| poses[w[0]..w[1]].to_vec()).collect() };
