@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh", reason="fleetslam node needs eclipse-zenoh (pip install eclipse-zenoh)")
@@ -112,7 +113,8 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
     procs = {}
     try:
         for i, robot in enumerate(ROBOTS):
-            procs[i] = start_node(robot, data[i], ports[i], ports[:i], sim_team / f"{robot}.clf")
+            extra = ("--bag-out", tmp_path / "node0.mcap") if i == 0 else ()
+            procs[i] = start_node(robot, data[i], ports[i], ports[:i], sim_team / f"{robot}.clf", extra)
         # Kill robot1's node in the middle of its replay.
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -181,7 +183,7 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
 
     # All joined; each node's map and trajectories equal the offline run's.
     off = tmp_path / "offline"
-    r = fleetslam("team", data[0], "-o", off, "--particles", "10", "--seed", "3", "-q")
+    r = fleetslam("team", data[0], "-o", off, "--particles", "10", "--seed", "3", "-q", "--bag-out", tmp_path / "offline.mcap")
     assert r.returncode == 0, r.stderr
     offline = json.loads((off / "run.json").read_text())
     assert all(v["joined"] for v in offline["robots"].values())
@@ -196,6 +198,19 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
             assert (d / "node" / "trajectories" / f"{robot}.tum").read_text() == \
                 (off / "trajectories" / f"{robot}.tum").read_text(), f"node {i}: {robot}'s trajectory differs"
         assert (d / "node" / "config.toml").exists()
+    # Node 0's --bag-out: the closed map, the paths and map -> <robot>/odom, as the offline run's.
+    from test_team_bags import read_mcap
+
+    def transforms(path):
+        tfs = read_mcap(path)["/tf_static"][0][1].transforms
+        return {t.child_frame_id: (t.transform.translation.x, t.transform.translation.y, t.transform.rotation.z)
+                for t in tfs}
+
+    # (The graph's encounter edges come in push order, which differs: the last bits may too.)
+    node_tf, offline_tf = transforms(tmp_path / "node0.mcap"), transforms(tmp_path / "offline.mcap")
+    assert sorted(node_tf) == sorted(offline_tf) == [f"{r}/odom" for r in ROBOTS]
+    for frame, t in node_tf.items():
+        assert np.allclose(t, offline_tf[frame], atol=1e-9), (frame, t, offline_tf[frame])
     print(f"\nkilled robot1's node at {killed_at} records, restarted at {restarted_at:.1f} s; all mapped at "
           f"{mapped_at:.1f} s; late node fetched {runs[3]['counts']['fetched']} records; refused {refused}; "
           f"latency p50/p99 {[(x['latency_ms']['p50'], x['latency_ms']['p99']) for x in runs[:3]]} ms")

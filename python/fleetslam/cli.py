@@ -311,7 +311,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
             robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
             connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
             publish_period_s=args.publish_period, fsync_interval_s=args.fsync_interval, cycle_budget_s=args.cycle_budget,
-            max_lag_s=args.max_lag, linger_s=args.linger,
+            max_lag_s=args.max_lag, linger_s=args.linger, bag_out=args.bag_out,
         )
         args.data.mkdir(parents=True, exist_ok=True)
         source = None
@@ -406,6 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "the filter back (default 10)")
     p.add_argument("--linger", type=float, metavar="SECS", help="exit this long after the team's data is all mapped "
                    "(default: serve until interrupted)")
+    p.add_argument("--bag-out", type=Path, metavar="FILE.mcap", help="at the end also write the closed map (/map), each "
+                   "joined robot's path (/<robot>/path) and map -> <robot>/odom (/tf_static) as one ROS 2 MCAP file, "
+                   "as fleetslam team --bag-out")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
     p.set_defaults(func=_cmd_node)
 

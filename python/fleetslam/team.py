@@ -289,7 +289,7 @@ def run_team(
     )
     outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
     if bag_out is not None:
-        _write_team_mcap(bag_out, mapper, reports, prob, resolution_m, origin_xy)
+        write_team_mcap(bag_out, mapper, reports, prob, resolution_m, origin_xy)
         outputs.append(os.fspath(bag_out))
 
     if robot_maps and not interrupted:
@@ -382,8 +382,8 @@ def update_ms_by_backlog(update_secs: np.ndarray, backlog: np.ndarray, bins: int
     return out
 
 
-def _write_team_mcap(out: Path, mapper, reports, prob, resolution_m, origin_xy) -> None:
-    """--bag-out: the map, each joined robot's path on /<robot>/path, and on /tf_static
+def write_team_mcap(out: Path, mapper, reports, prob, resolution_m, origin_xy) -> None:
+    """--bag-out of `fleetslam team` and `fleetslam node`: the map, each joined robot's path on /<robot>/path, and on /tf_static
     map -> <robot>/odom = pose_in_map(last scan) * odom_pose(last scan)^-1."""
     from fleetslam.io.bags import write_results_mcap
 

@@ -84,6 +84,7 @@ class NodeOptions:
     catchup_interval_s: float = 0.5
     linger_s: Optional[float] = None
     spec_wait_s: float = 30.0
+    bag_out: Optional[Path] = None
 
     def settings(self) -> Dict[str, Any]:
         return {k: (os.fspath(v) if isinstance(v, Path) else v) for k, v in self.__dict__.items() if k != "config_toml"}
@@ -569,9 +570,15 @@ class Node:
 
     def _write_results(self) -> None:
         """The finished map: map.pgm/yaml, trajectories/<robot>.tum and encounters.csv,
-        as `fleetslam team` writes them."""
+        as `fleetslam team` writes them, and with --bag-out the MCAP file (map, paths,
+        map -> <robot>/odom)."""
         log_odds, resolution_m, origin_xy = self.mapper.map_log_odds()
-        write_map(self.outdir / "map", log_odds_to_probability(log_odds), resolution_m, origin_xy)
+        prob = log_odds_to_probability(log_odds)
+        write_map(self.outdir / "map", prob, resolution_m, origin_xy)
+        if self.opts.bag_out is not None:
+            from fleetslam.team import write_team_mcap
+
+            write_team_mcap(self.opts.bag_out, self.mapper, self.mapper.reports(), prob, resolution_m, origin_xy)
         traj = self.outdir / "trajectories"
         traj.mkdir(exist_ok=True)
         for i, rep in enumerate(self.mapper.reports()):
