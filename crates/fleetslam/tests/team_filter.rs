@@ -223,10 +223,8 @@ fn each_arrival_costs_at_most_one_causal_and_one_acausal_update() {
     }
 }
 
-#[test]
-fn an_encounter_at_the_very_first_scan_joins() {
-    let walls = corridor();
-    let data = vec![robot_data("a", &walls, vec![seen("a", "b", 0.0)]), robot_data("b", &walls, vec![])];
+/// A team of a and b with no initial poses, mapped at 10 particles.
+fn run_pair(data: Vec<TeamRobotData>) -> TeamMapper {
     let mut s = spec();
     s.initial_poses.clear();
     let mut config = Config::default();
@@ -235,6 +233,13 @@ fn an_encounter_at_the_very_first_scan_joins() {
     while !mapper.done() {
         mapper.step(100);
     }
+    mapper
+}
+
+#[test]
+fn an_encounter_at_the_very_first_scan_joins() {
+    let walls = corridor();
+    let mapper = run_pair(vec![robot_data("a", &walls, vec![seen("a", "b", 0.0)]), robot_data("b", &walls, vec![])]);
     let b = &mapper.reports()[1];
     assert!(b.join.is_some());
     assert_eq!(b.in_map, Some((0, (DURATION_S * RATE_HZ) as usize - 1)));
@@ -549,15 +554,7 @@ fn a_detection_of_a_robot_whose_log_starts_later() {
     let walls = corridor();
     let mut b = robot_data("b", &walls, vec![]);
     b.records.drain(..(10.0 * RATE_HZ) as usize);
-    let data = vec![robot_data("a", &walls, vec![seen("a", "b", 4.0), seen("a", "b", 9.6)]), b];
-    let mut s = spec();
-    s.initial_poses.clear();
-    let mut config = Config::default();
-    config.filter.particles = 10;
-    let mut mapper = TeamMapper::new(data, s, config).unwrap();
-    while !mapper.done() {
-        mapper.step(100);
-    }
+    let mapper = run_pair(vec![robot_data("a", &walls, vec![seen("a", "b", 4.0), seen("a", "b", 9.6)]), b]);
     let e = mapper.encounters();
     assert_eq!(e[0].outcome, Outcome::Unused);
     assert!(e[0].note.as_deref().is_some_and(|n| n.contains("no scan within")), "{:?}", e[0].note);
