@@ -3,7 +3,8 @@ no multicast), fed by a simulated team at 8x real time. One node is killed with
 SIGKILL mid-run (and its log torn) and restarted, a listening node starts late, and
 bad payloads are injected. At the end every node holds every record of every robot
 exactly once and in order, all robots joined, and each node's map and trajectories
-equal the offline `fleetslam team` run's on the same logs."""
+(closed on-line in the background, then once more over all the data) equal the
+offline `fleetslam team` run's on the same logs."""
 
 from __future__ import annotations
 
@@ -73,7 +74,7 @@ def sim_team(tmp_path_factory):
 
 def start_node(robot, data, port, peers, source=None, extra=()):
     args = [sys.executable, "-m", "fleetslam", "node", "--robot", robot, "--team", TEAM, "--data", data,
-            "--listen", f"tcp/127.0.0.1:{port}", "--particles", "10", "--seed", "3", "-q", *extra]
+            "--listen", f"tcp/127.0.0.1:{port}", "--particles", "10", "--seed", "3", "--loops-period", "0.5", "-q", *extra]
     if peers:
         args += ["--connect", *[f"tcp/127.0.0.1:{p}" for p in peers]]
     if source is not None:
@@ -187,7 +188,11 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
     assert r.returncode == 0, r.stderr
     offline = json.loads((off / "run.json").read_text())
     assert all(v["joined"] for v in offline["robots"].values())
-    # The nodes close the team's loops at the end as `fleetslam team` does.
+    # The nodes that mapped from the start closed the team's loops on-line too, in the
+    # background, and that changed nothing at the end: they close them over all the
+    # data as `fleetslam team` does.
+    for i in (0, 2):
+        assert runs[i]["counts"]["loop_closings"] >= 1, f"node {i}: {runs[i]['counts']}"
     edges = {k: v for k, v in offline["loops"].items() if k != "secs"}
     assert edges["encounter_edges"] > 0 and edges["motion_edges"] > 0, edges
     for i, d in enumerate(data):
@@ -206,11 +211,9 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
         return {t.child_frame_id: (t.transform.translation.x, t.transform.translation.y, t.transform.rotation.z)
                 for t in tfs}
 
-    # (The graph's encounter edges come in push order, which differs: the last bits may too.)
     node_tf, offline_tf = transforms(tmp_path / "node0.mcap"), transforms(tmp_path / "offline.mcap")
     assert sorted(node_tf) == sorted(offline_tf) == [f"{r}/odom" for r in ROBOTS]
-    for frame, t in node_tf.items():
-        assert np.allclose(t, offline_tf[frame], atol=1e-9), (frame, t, offline_tf[frame])
+    assert node_tf == offline_tf
     print(f"\nkilled robot1's node at {killed_at} records, restarted at {restarted_at:.1f} s; all mapped at "
           f"{mapped_at:.1f} s; late node fetched {runs[3]['counts']['fetched']} records; refused {refused}; "
           f"latency p50/p99 {[(x['latency_ms']['p50'], x['latency_ms']['p99']) for x in runs[:3]]} ms")
@@ -250,6 +253,15 @@ def test_payloads_are_checked():
         with pytest.raises(wire.Refused) as e:
             wire.decode_records(payload, TEAM, ROBOTS, "robot1" if reason == "unknown_robot" else "robot0")
         assert e.value.reason == reason, payload
+
+
+def test_every_laser_the_engine_reads_goes_over_the_wire():
+    for n in (1, 2, 3, 4):
+        line = (f"ROBOTLASER{n} 0 -1.5708 3.1416 1.5708 81.9 0.01 0 3 1.0 2.0 3.0 0 "
+                "0.1 0.0 0.0 0.0 0.0 0.0 0 0 0.5 0.5 0 1.0 h 1.0")
+        payload = wire.encode_records(wire.Records(TEAM, "robot0", 0, [line], sent=1.0))
+        assert wire.decode_records(payload, TEAM, ROBOTS, "robot0").lines == [line]
+        assert wire.laser_of(line) == n
 
 
 @pytest.mark.parametrize("args, message", [

@@ -301,6 +301,8 @@ def _cmd_node(args: argparse.Namespace) -> int:
         v = getattr(args, flag)
         if not (math.isfinite(v) and v > 0):
             bad = bad or f"--{flag.replace('_', '-')} must be a positive number of seconds"
+    if not (math.isfinite(args.loops_period) and args.loops_period >= 0):
+        bad = bad or "--loops-period must be 0 or a positive number of seconds"
     if args.source is not None and not args.source.exists():
         bad = bad or f"{args.source}: no such file or folder (--source)"
     if bad:
@@ -311,7 +313,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
             robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
             connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
             publish_period_s=args.publish_period, fsync_interval_s=args.fsync_interval, cycle_budget_s=args.cycle_budget,
-            max_lag_s=args.max_lag, linger_s=args.linger, bag_out=args.bag_out,
+            loops_period_s=args.loops_period, max_lag_s=args.max_lag, linger_s=args.linger, bag_out=args.bag_out,
         )
         args.data.mkdir(parents=True, exist_ok=True)
         source = None
@@ -362,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("team", help="map a team: one log per robot in a folder; robots join at encounters")
     p.add_argument("dir", type=Path, metavar="DIR", help="team dataset folder (<robot>.clf[.gz] logs and an optional "
-                   "team.toml), or a team bag (/<robot>/scan, /<robot>/odom, /<robot>/detections; see README)")
+                   "team.toml), or a team bag (/<robot>/scan, /<robot>/odom, /<robot>/detections; see docs/inputs.md)")
     _add_filter_options(p)
     p.add_argument("--origin", metavar="ROBOT", help="the robot that seeds the map (default: team.toml's origin, else the first name)")
     p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "
@@ -402,6 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fsync-interval", type=float, default=0.1, metavar="SECS", help="write and fsync the logs' new "
                    "lines this often (default 0.1)")
     p.add_argument("--cycle-budget", type=float, default=0.05, metavar="SECS", help="team filter time per cycle (default 0.05)")
+    p.add_argument("--loops-period", type=float, default=5.0, metavar="SECS", help="close the team's loops this often "
+                   "while mapping, in a background thread, and publish the closed map (default 5; 0: only at the end)")
     p.add_argument("--max-lag", type=float, default=10.0, metavar="SECS", help="a robot silent this long stops holding "
                    "the filter back (default 10)")
     p.add_argument("--linger", type=float, metavar="SECS", help="exit this long after the team's data is all mapped "

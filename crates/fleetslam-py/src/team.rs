@@ -2,7 +2,7 @@
 
 use crate::{dense_map, grid_memory_dict, guarded, loop_stats_dict, poses_array, to_py_err, ConfigError, DenseMap, PyCarmenLog};
 use fleetslam::config::Config;
-use fleetslam::team::{TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
+use fleetslam::team::{ClosedLoops, LoopJob, TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
 use numpy::{PyArray1, PyArray2};
 use pyo3::create_exception;
@@ -129,6 +129,21 @@ impl PyTeamMapper {
         let (inner, source) = (&mut self.inner, &self.source);
         let Some(l) = py.allow_threads(|| guarded(source, || inner.close_loops()))? else { return Ok(None) };
         Ok(Some(loop_stats_dict(py, &l)?))
+    }
+
+    /// The team's loop closing as it stands, to solve away from the mapper (`LoopJob.run`
+    /// releases the GIL: from a thread while `step` goes on) and then keep
+    /// (`apply_loops`). None when `[loops] enabled` is off.
+    fn loop_job(&self) -> PyResult<Option<PyLoopJob>> {
+        let job = guarded(&self.source, || self.inner.loop_job())?;
+        Ok(job.map(|job| PyLoopJob { updates: job.updates(), job: Some(job), closed: None, source: self.source.clone() }))
+    }
+
+    /// Keeps a loop job that has run: the trajectories, transforms and map are then its
+    /// closed paths', carried on to the updates made since.
+    fn apply_loops(&mut self, job: &mut PyLoopJob) -> PyResult<()> {
+        let closed = job.closed.take().ok_or_else(|| PyValueError::new_err("this loop job has not run, or was applied already"))?;
+        self.inner.apply_loops(closed).map_err(PyValueError::new_err)
     }
 
     #[getter]
@@ -296,8 +311,38 @@ impl PyTeamMapper {
     }
 }
 
+/// The team's loop closing at one moment (`TeamMapper.loop_job`).
+#[pyclass(name = "LoopJob")]
+pub(crate) struct PyLoopJob {
+    job: Option<LoopJob>,
+    closed: Option<ClosedLoops>,
+    updates: usize,
+    source: String,
+}
+
+#[pymethods]
+impl PyLoopJob {
+    /// How many filter updates the job covers.
+    #[getter]
+    fn updates(&self) -> usize {
+        self.updates
+    }
+
+    /// Solves the job with the GIL released (once); the edge counts by kind and
+    /// seconds, as `TeamMapper.close_loops`.
+    fn run<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let job = self.job.take().ok_or_else(|| PyValueError::new_err("this loop job has run already"))?;
+        let source = &self.source;
+        let closed = py.allow_threads(|| guarded(source, || job.run()))?;
+        let stats = loop_stats_dict(py, &closed.stats)?;
+        self.closed = Some(closed);
+        Ok(stats)
+    }
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("TeamDataError", m.py().get_type_bound::<TeamDataError>())?;
     m.add_class::<PyTeamMapper>()?;
+    m.add_class::<PyLoopJob>()?;
     Ok(())
 }

@@ -611,3 +611,52 @@ fn the_team_back_end_ties_the_encounters_and_rejects_a_wrong_one() {
         assert!(worse < good + 0.05, "{name}: the wrong detection bent the paths: {worse:.3} m against {good:.3} m");
     }
 }
+
+#[test]
+fn a_loop_closing_taken_midway_is_carried_on_and_the_last_one_is_the_offline_runs() {
+    // What `fleetslam node` does: a job taken while the filter runs, solved while it
+    // goes on, applied later; then the one at the end.
+    let mut config = Config::default();
+    config.filter.particles = 20;
+    let mut offline = TeamMapper::new(team(), spec(), config.clone()).unwrap();
+    while !offline.done() {
+        offline.step(1000);
+    }
+    offline.close_loops().unwrap();
+
+    let mut online = TeamMapper::new(team(), spec(), config).unwrap();
+    while online.reports()[2].in_map.is_none() {
+        online.step(50);
+    }
+    let job = online.loop_job().expect("[loops] is on by default");
+    let taken = job.updates();
+    for _ in 0..4 {
+        online.step(50);
+    }
+    let closed = job.run();
+    assert!(closed.stats.motion_edges > 10 && closed.stats.encounter_edges >= 1, "{:?}", closed.stats);
+    online.apply_loops(closed).unwrap();
+    // The scans taken since the job are carried on from the closed ones.
+    let now = online.loop_job().unwrap().updates();
+    assert!(now > taken, "{now} updates, {taken} at the job");
+    for (r, name) in ["a", "b", "c"].iter().enumerate() {
+        let worst = worst_error(&online, r, name);
+        assert!(worst < 0.35, "{name}: worst position error {worst:.3} m, midway");
+        assert!(online.map_from_odom(r).is_some(), "{name}");
+    }
+    let (cells, ..) = online.best_map().to_dense();
+    assert!(cells.iter().filter(|&&l| l < 0.0).count() > 1000, "the closed map has free space");
+    // Another team's job is refused.
+    let walls = corridor();
+    let pair = run_pair(vec![robot_data("a", &walls, vec![seen("a", "b", 23.0)]), robot_data("b", &walls, vec![])]);
+    assert!(online.apply_loops(pair.loop_job().unwrap().run()).is_err());
+
+    while !online.done() {
+        online.step(50);
+    }
+    online.close_loops().unwrap();
+    for r in 0..3 {
+        assert_eq!(online.trajectory(r), offline.trajectory(r), "robot {r}");
+    }
+    assert_eq!(online.best_map().to_dense(), offline.best_map().to_dense());
+}

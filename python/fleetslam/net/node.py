@@ -7,12 +7,15 @@ One cycle of the node (`Node.cycle`), each step bounded:
 4. run the team filter for at most `cycle_budget_s`;
 5. write and fsync the logs' new lines (a batch);
 6. ask teammates for records known to be missing (a gap, a silent robot, a start from scratch);
-7. every `publish_period_s`: publish the map, the joined robots' poses, their map -> odom transforms and
+7. every `loops_period_s`: take the team's loop closing as it stands (`TeamMapper.loop_job`, a copy) and
+   solve it in a thread while the cycles go on; once solved, keep it (`apply_loops`): the published map,
+   poses and transforms are then the closed ones, carried on to the scans mapped since;
+8. every `publish_period_s`: publish the map, the joined robots' poses, their map -> odom transforms and
    the encounters; write status.json.
 
 Once all data is in and the filter is done, the whole team's loops are closed in one
-pose graph (`[loops]`), as `fleetslam team` does, and the closed map and trajectories
-are written and published.
+pose graph (`[loops]`) over all of it, as `fleetslam team` does, and the closed map and
+trajectories are written and published.
 
 The watermark: the team filter must see the records in the order the complete logs
 would give (see the engine's ``TeamMapper::incremental``), so a record is released
@@ -30,6 +33,7 @@ import math
 import os
 import queue
 import signal
+import threading
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -80,6 +84,7 @@ class NodeOptions:
     publish_period_s: float = 1.0
     fsync_interval_s: float = 0.1
     cycle_budget_s: float = 0.05
+    loops_period_s: float = 5.0
     max_lag_s: float = 10.0
     catchup_interval_s: float = 0.5
     linger_s: Optional[float] = None
@@ -144,7 +149,7 @@ class Node:
         self.stopping = False
         self.counts: Dict[str, int] = {"published": 0, "published_messages": 0, "received": 0, "received_messages": 0,
                                        "appended": 0, "duplicates": 0, "fetched": 0, "queries": 0, "queries_served": 0,
-                                       "lagged_releases": 0, "push_errors": 0}
+                                       "lagged_releases": 0, "push_errors": 0, "loop_closings": 0}
         self.refused: Dict[str, int] = {"foreign_team": 0, "malformed": 0, "unknown_robot": 0}
         self.last_refusal: Optional[str] = None
         self.latencies_s: List[float] = []
@@ -173,6 +178,11 @@ class Node:
         self.t_done: Optional[float] = None
         self.map_payload: Optional[bytes] = None
         self.loops: Optional[Dict[str, Any]] = None
+        self._loop_job = None
+        self._loop_thread: Optional[threading.Thread] = None
+        self._loop_result: Dict[str, Any] = {}
+        self._loop_job_ms: List[float] = []
+        self._next_loops = now + opts.loops_period_s if opts.loops_period_s > 0 else math.inf
         self._next_publish = now
         self._next_sync = now
         self._next_catchup = now
@@ -327,6 +337,7 @@ class Node:
         busy |= self._publish_own(now)
         busy |= self._release(now)
         busy |= self._map()
+        busy |= self._close_loops_on_line(now)
         if now >= self._next_sync:
             self._sync()
             self._next_sync = now + self.opts.fsync_interval_s
@@ -459,6 +470,7 @@ class Node:
             worked = True
             if self.mapper.done:
                 # The whole team's loops closed in one graph, as `fleetslam team` does.
+                self._drop_loop_job()
                 self.loops = self.mapper.close_loops()
                 self.done_at = time.monotonic()
                 self.t_done = time.perf_counter()
@@ -466,6 +478,51 @@ class Node:
                 self._publish_results()
                 break
         return worked
+
+    def _close_loops_on_line(self, now: float) -> bool:
+        """Step 7: keeps a loop closing solved in the background, or starts the next one."""
+        if self._loop_thread is not None:
+            if self._loop_thread.is_alive():
+                return False
+            self._loop_thread.join()
+            job, result, self._loop_thread, self._loop_job = self._loop_job, self._loop_result, None, None
+            if "error" in result:
+                self.last_refusal = f"on-line loop closing: {result['error']}"[:300]
+                return False
+            self.mapper.apply_loops(job)
+            self.loops = result["stats"]
+            self.counts["loop_closings"] += 1
+            return True
+        if self.mapper.done or now < self._next_loops:
+            return False
+        self._next_loops = now + self.opts.loops_period_s
+        if not any(r["joined"] for r in self.mapper.reports()):
+            return False
+        t = time.perf_counter()
+        job = self.mapper.loop_job()
+        self._loop_job_ms.append((time.perf_counter() - t) * 1e3)
+        del self._loop_job_ms[:-1000]
+        if job is None:  # [loops] enabled = false
+            self._next_loops = math.inf
+            return False
+        result: Dict[str, Any] = {}
+
+        def solve():
+            try:
+                result["stats"] = job.run()  # the GIL released while it solves
+            except Exception as e:  # reported in status.json; the final closing still runs
+                result["error"] = str(e)
+
+        self._loop_job, self._loop_result = job, result
+        self._loop_thread = threading.Thread(target=solve, name="fleetslam-loops", daemon=True)
+        self._loop_thread.start()
+        return True
+
+    def _drop_loop_job(self) -> None:
+        """Waits for a background loop closing and drops it (the final one replaces it)."""
+        if self._loop_thread is not None:
+            self._loop_thread.join()
+            self._loop_thread = self._loop_job = None
 
     def _sync(self) -> None:
         for log in self.logs.values():
@@ -554,7 +611,8 @@ class Node:
             "mapper": {"events_read": self.mapper.events_read, "events": self.mapper.event_count,
                        "open": self.mapper.is_open, "done": self.mapper.done,
                        "joined": [r["name"] for r in self.mapper.reports() if r["joined"]],
-                       "update_ms_p99": float(np.percentile(stats["update_secs"], 99) * 1e3) if len(stats["update_secs"]) else None},
+                       "update_ms_p99": float(np.percentile(stats["update_secs"], 99) * 1e3) if len(stats["update_secs"]) else None,
+                       "loop_job_ms_max": max(self._loop_job_ms) if self._loop_job_ms else None},
             "latency_ms": {"count": int(len(lat)), "p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
                            "p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None},
             "cpu_secs": time.process_time() - self.cpu_start,
@@ -594,6 +652,7 @@ class Node:
                             f"{e['theta']:.4f}", e["instance"], e["outcome"]])
 
     def close(self) -> None:
+        self._drop_loop_job()
         self._sync()
         for log in self.logs.values():
             log.close()

@@ -30,8 +30,8 @@ MAX_PAYLOAD_BYTES = 16 << 20
 #: Most lines in one payload.
 MAX_LINES = 5000
 #: The message types a node takes into its logs (what the team filter reads).
-UNDERSTOOD = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2", "RAWLASER1", "RAWLASER2", "RAWLASER3",
-              "RAWLASER4", "PARAM", "ROBOTSEEN")
+UNDERSTOOD = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2", "ROBOTLASER3", "ROBOTLASER4", "RAWLASER1",
+              "RAWLASER2", "RAWLASER3", "RAWLASER4", "PARAM", "ROBOTSEEN")
 
 
 def key(team: str, kind: str, name: str = "*") -> str:
@@ -109,7 +109,7 @@ def laser_of(line: str) -> int:
         return 1
     if kind in ("RLASER", "ROBOTLASER2", "RAWLASER2"):
         return 2
-    if kind in ("RAWLASER3", "RAWLASER4"):
+    if kind in ("ROBOTLASER3", "ROBOTLASER4", "RAWLASER3", "RAWLASER4"):
         return int(kind[-1])
     return 0
 

@@ -34,15 +34,18 @@ use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::slam::{chain_by_motion, odometry_moves, records_of, scan_records, ScanRecord, SlamError};
-use crate::frontend::{select_points, Lodometry, LodometryStats};
-use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
+use crate::frontend::{Lodometry, LodometryStats};
+use crate::loops::{LoopStats, Relation};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
+mod closing;
 mod queue;
+pub use closing::{ClosedLoops, LoopJob};
+use closing::{prepare_taken, TakenScan};
 pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
 
 /// A robot's radius when the data does not say (team.toml `robot_radius_m`).
@@ -449,9 +452,8 @@ pub struct TeamMapper {
     drawn: std::sync::Mutex<Option<DrawnMap>>,
     /// Joins waiting for the observed robot's scans around their encounter.
     deferred: Vec<(usize, InstanceKind, usize)>,
-    /// Each robot's path after the team's loop closing (`close_loops`), until more
-    /// events are read.
-    closed: Option<Vec<InstancePath>>,
+    /// The last loop closing applied (`apply_loops`); the filter may have gone on.
+    closed: Option<ClosedLoops>,
     pub warnings: Vec<String>,
 }
 
@@ -666,7 +668,6 @@ impl TeamMapper {
         self.merge_pushed();
         let start = self.next_event;
         let end = (start + max_work).min(self.events.len());
-        let updates_before = self.update_log.len();
         if self.config.filter.parallel && self.config.input.motion == MotionSource::Lodometry && start < end {
             self.read_beside_front_ends(end);
         }
@@ -692,9 +693,6 @@ impl TeamMapper {
             } else {
                 break;
             }
-        }
-        if self.next_event != start || self.update_log.len() != updates_before {
-            self.closed = None;
         }
         self.next_event - start
     }
@@ -980,11 +978,7 @@ impl TeamMapper {
     /// Robot r's kept scan p as the filter takes it (the robots it saw masked out).
     fn kept_scan(&self, r: usize, p: usize) -> PreparedScan {
         let robot = &self.robots[r];
-        let scan = robot.records[robot.kept[p]].prepare(&self.config.sensor);
-        if robot.kept_masks[p].is_empty() {
-            return scan;
-        }
-        scan.without_points_near(&robot.kept_masks[p])
+        prepare_taken(&robot.records[robot.kept[p]], &robot.kept_masks[p], &self.config.sensor)
     }
 
     /// The encounters attached to kept position p of robot r, reached by its `kind`
@@ -1236,15 +1230,20 @@ impl TeamMapper {
         self.filter.grid_memory()
     }
 
-    /// The map drawn with whole beams along the closed paths: every update in the
-    /// order the filter made it, each scan as the filter took it (the robots it saw
-    /// masked out) at its closed pose.
-    fn draw_closed_map(&self, closed: &[InstancePath]) -> TiledGrid {
+    /// The map drawn with whole beams along the closed paths: the job's map, and the
+    /// updates the filter made since at their carried poses (`ClosedLoops::correct`),
+    /// each scan as the filter took it (the robots it saw masked out).
+    fn draw_closed_map(&self, closed: &ClosedLoops) -> TiledGrid {
         let grid = &self.config.grid;
-        let mut map = TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
-        for u in &self.update_log {
+        let mut map = closed.map.clone();
+        let since = &self.update_log[closed.updates.min(self.update_log.len())..];
+        if since.is_empty() {
+            return map;
+        }
+        let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.closed_path(r)).collect();
+        for u in since {
             let i = self.robots[u.robot].kept[u.kept] as u32;
-            let path = &closed[u.robot];
+            let path = &paths[u.robot];
             if let Ok(k) = path.binary_search_by_key(&i, |x| x.0) {
                 integrate_scan(&mut map, grid, &path[k].1, &self.kept_scan(u.robot, u.kept));
             }
@@ -1253,51 +1252,76 @@ impl TeamMapper {
     }
 
     /// Closes the loops of the whole team in one pose graph (`[loops]`, see
-    /// `loops.rs`): a chain per robot along the best particle's paths of both its
-    /// instances, loop edges within and across robots, and an edge for every
-    /// encounter between two robots in the map (detector noise from team.toml). The
-    /// trajectories and the map are then the closed paths', until more events are
-    /// read. None if `[loops] enabled` is off.
+    /// `loops.rs` and `closing.rs`): a chain per robot along the best particle's paths
+    /// of both its instances, loop edges within and across robots, and an edge for
+    /// every encounter between two robots in the map (detector noise from team.toml).
+    /// The trajectories and the map are then the closed paths'. None if `[loops]
+    /// enabled` is off.
     pub fn close_loops(&mut self) -> Option<LoopStats> {
+        let closed = self.loop_job()?.run();
+        let stats = closed.stats;
+        self.apply_loops(closed).expect("this mapper's own job");
+        Some(stats)
+    }
+
+    /// The team's loop-closing problem as it stands (`closing.rs`, step 1), to run
+    /// anywhere; None if `[loops] enabled` is off.
+    pub fn loop_job(&self) -> Option<LoopJob> {
         if !self.config.loops.enabled {
             return None;
         }
         let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.filter_path(r)).collect();
-        let points: Vec<Vec<Vec<(f64, f64)>>> = paths
+        let stamps = paths.iter().enumerate().map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect()).collect();
+        let scans = paths
             .iter()
             .enumerate()
             .map(|(r, path)| {
+                let robot = &self.robots[r];
                 path.iter()
-                    .map(|&(i, _)| match self.kept_position(r, i as usize) {
-                        Some(p) => select_points(&self.kept_scan(r, p), &self.config.lodometry),
-                        None => Vec::new(),
+                    .map(|&(i, _)| {
+                        let p = self.kept_position(r, i as usize)?;
+                        Some(TakenScan { record: robot.records[robot.kept[p]].clone(), mask: robot.kept_masks[p].clone() })
                     })
                     .collect()
             })
             .collect();
-        let chains: Vec<Vec<PathScan>> = paths
+        let draws = self
+            .update_log
             .iter()
-            .zip(&points)
-            .enumerate()
-            .map(|(r, (path, points))| {
-                path.iter()
-                    .zip(points)
-                    .map(|(&(i, pose), points)| PathScan {
-                        world_from_robot: pose,
-                        stamp_secs: self.robots[r].stamps[i as usize],
-                        points_in_robot: points,
-                    })
-                    .collect()
+            .filter_map(|u| {
+                let i = self.robots[u.robot].kept[u.kept] as u32;
+                paths[u.robot].binary_search_by_key(&i, |x| x.0).ok().map(|k| (u.robot, k))
             })
             .collect();
         let relations = self.encounter_relations(&paths);
-        let chain_refs: Vec<&[PathScan]> = chains.iter().map(|c| c.as_slice()).collect();
-        let (poses, stats) =
-            close_team_loops(&chain_refs, &relations, &self.config.lodometry, &self.config.loops, self.config.filter.parallel);
-        self.closed = Some(
-            paths.iter().zip(poses).map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect()).collect(),
-        );
-        Some(stats)
+        Some(LoopJob { paths, stamps, scans, relations, draws, updates: self.update_log.len(), config: self.config.clone() })
+    }
+
+    /// Keeps a solved job (`closing.rs`, step 3): the trajectories, the transforms
+    /// and the map are its closed paths', carried on to the updates made since. A job
+    /// of more updates than this mapper made (another mapper's) is refused.
+    pub fn apply_loops(&mut self, closed: ClosedLoops) -> Result<(), String> {
+        if closed.updates > self.update_log.len() || closed.paths.len() != self.robots.len() {
+            return Err(format!(
+                "a loop closing of {} updates and {} robots does not belong to this team ({} updates, {} robots)",
+                closed.updates,
+                closed.paths.len(),
+                self.update_log.len(),
+                self.robots.len()
+            ));
+        }
+        self.closed = Some(closed);
+        Ok(())
+    }
+
+    /// Robot r's path in scan order: the filter's, or after a loop closing its closed
+    /// path carried on to the scans taken since.
+    fn closed_path(&self, r: usize) -> InstancePath {
+        let path = self.filter_path(r);
+        match &self.closed {
+            Some(closed) => closed.correct(r, &path),
+            None => path,
+        }
     }
 
     /// Robot r's path on the best particle, both instances, in scan order.
@@ -1314,8 +1338,8 @@ impl TeamMapper {
         self.robots[r].kept.binary_search(&i).ok()
     }
 
-    /// Every encounter between two robots whose paths have a scan near its time, as
-    /// a relation between those scans: the observer's motion from its scan to the
+    /// Every encounter between two robots whose paths have a scan near its time (in
+    /// the observers' log order), as a relation between those scans: the observer's motion from its scan to the
     /// encounter, the measurement, and the observed robot's motion from the
     /// encounter to its scan.
     fn encounter_relations(&self, paths: &[InstancePath]) -> Vec<Relation> {
@@ -1337,8 +1361,12 @@ impl TeamMapper {
                 })
                 .filter(|&j| (robot.stamps[path[j].0 as usize] - t).abs() <= tolerance)
         };
-        self.encounters
-            .iter()
+        // In the observers' log order, whichever order they were read in (a node's
+        // pushes or a whole log), so that the graph is the same.
+        let mut encounters: Vec<&Encounter> = self.encounters.iter().collect();
+        encounters.sort_by_key(|e| (e.observer, e.key));
+        encounters
+            .into_iter()
             .filter_map(|e| {
                 let q = e.observed?;
                 let (ja, jb) = (nearest(e.observer, e.stamp_secs)?, nearest(q, e.stamp_secs)?);
@@ -1377,8 +1405,8 @@ impl TeamMapper {
     /// After `close_loops`, the closed poses.
     pub fn instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
         let (mut causal, mut acausal) = self.filter_instance_paths(r);
-        if let Some(closed) = &self.closed {
-            let closed = &closed[r];
+        if self.closed.is_some() {
+            let closed = self.closed_path(r);
             for (i, pose) in causal.iter_mut().chain(acausal.iter_mut()) {
                 if let Ok(k) = closed.binary_search_by_key(i, |x| x.0) {
                     *pose = closed[k].1;
@@ -1404,10 +1432,7 @@ impl TeamMapper {
     /// taken the last kept one (the scans after it were skipped by decimation); the
     /// skipped scans are chained by the motion source.
     pub fn trajectory(&self, r: usize) -> Vec<(usize, f64, Pose2)> {
-        let path = match &self.closed {
-            Some(closed) => closed[r].clone(),
-            None => self.filter_path(r),
-        };
+        let path = self.closed_path(r);
         let robot = &self.robots[r];
         let Some((first, last)) = self.span(r, &path) else { return Vec::new() };
         let poses = chain_by_motion(&robot.motion_poses, &path);

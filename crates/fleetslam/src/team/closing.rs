@@ -1,0 +1,183 @@
+//! The team's loop closing as a job that owns its inputs, so that it can run away
+//! from the mapper: `fleetslam node` solves one in a thread every few seconds while
+//! the filter goes on, `fleetslam team` one at the end (`TeamMapper::close_loops`).
+//!
+//! 1. `TeamMapper::loop_job` takes the snapshot: each robot's best-particle path
+//!    (both instances, in scan order) with the scans as the filter took them, the
+//!    encounters as relations between path scans, and the filter's updates in order.
+//! 2. `LoopJob::run` closes the loops in one graph (`loops::close_team_loops`) and
+//!    draws the map with whole beams along the closed paths, in the filter's order.
+//! 3. `TeamMapper::apply_loops` keeps the result (`ClosedLoops`). Until the next
+//!    one, a scan the snapshot had is at its closed pose, and a scan the filter took
+//!    since is carried from the nearest closed scan by the filter's own path
+//!    (`ClosedLoops::correct`); the map is the drawn one plus those later scans. A
+//!    robot that joined since keeps the filter's poses. Offline, the job covers every
+//!    update, so nothing is carried.
+
+use crate::config::{Config, SensorConfig};
+use crate::frontend::select_points;
+use crate::geometry::Pose2;
+use crate::grid::TiledGrid;
+use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
+use crate::models::{integrate_scan, PreparedScan};
+use crate::slam::ScanRecord;
+
+use super::InstancePath;
+
+/// A scan as the filter took it: the record, and the discs (x, y, radius, robot
+/// frame) around the robots it saw, whose points were left out.
+#[derive(Clone, Debug)]
+pub(super) struct TakenScan {
+    pub record: ScanRecord,
+    pub mask: Vec<(f64, f64, f64)>,
+}
+
+impl TakenScan {
+    pub fn prepare(&self, sensor: &SensorConfig) -> PreparedScan {
+        prepare_taken(&self.record, &self.mask, sensor)
+    }
+}
+
+/// A record's scan prepared, less the points in the discs `mask` (robots it saw).
+pub(super) fn prepare_taken(record: &ScanRecord, mask: &[(f64, f64, f64)], sensor: &SensorConfig) -> PreparedScan {
+    let scan = record.prepare(sensor);
+    if mask.is_empty() {
+        return scan;
+    }
+    scan.without_points_near(mask)
+}
+
+/// The team's loop-closing problem at one moment, owned (step 1).
+#[derive(Debug)]
+pub struct LoopJob {
+    /// Each robot's path on the best particle, in scan order.
+    pub(super) paths: Vec<InstancePath>,
+    pub(super) stamps: Vec<Vec<f64>>,
+    /// Each path scan as the filter took it (None: not a kept scan).
+    pub(super) scans: Vec<Vec<Option<TakenScan>>>,
+    pub(super) relations: Vec<Relation>,
+    /// The filter's updates in order, as (robot, position on its path).
+    pub(super) draws: Vec<(usize, usize)>,
+    /// How many updates the filter had made.
+    pub(super) updates: usize,
+    pub(super) config: Config,
+}
+
+/// A solved job (step 2), for `TeamMapper::apply_loops`.
+#[derive(Debug)]
+pub struct ClosedLoops {
+    /// Each robot's closed path, in scan order.
+    pub(super) paths: Vec<InstancePath>,
+    /// The map drawn along the closed paths.
+    pub(super) map: TiledGrid,
+    /// The updates the job covered (the first `updates` of the filter's).
+    pub(super) updates: usize,
+    pub stats: LoopStats,
+}
+
+impl LoopJob {
+    /// How many filter updates the snapshot holds.
+    pub fn updates(&self) -> usize {
+        self.updates
+    }
+
+    /// Step 2: the closed paths and the map along them.
+    pub fn run(self) -> ClosedLoops {
+        let c = &self.config;
+        let points: Vec<Vec<Vec<(f64, f64)>>> = self
+            .scans
+            .iter()
+            .map(|scans| {
+                scans.iter().map(|s| s.as_ref().map(|s| select_points(&s.prepare(&c.sensor), &c.lodometry)).unwrap_or_default()).collect()
+            })
+            .collect();
+        let chains: Vec<Vec<PathScan>> = (0..self.paths.len())
+            .map(|r| {
+                (0..self.paths[r].len())
+                    .map(|k| PathScan {
+                        world_from_robot: self.paths[r][k].1,
+                        stamp_secs: self.stamps[r][k],
+                        points_in_robot: &points[r][k],
+                    })
+                    .collect()
+            })
+            .collect();
+        let chain_refs: Vec<&[PathScan]> = chains.iter().map(|c| c.as_slice()).collect();
+        let (poses, stats) = close_team_loops(&chain_refs, &self.relations, &c.lodometry, &c.loops, c.filter.parallel);
+        let paths: Vec<InstancePath> =
+            self.paths.iter().zip(poses).map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect()).collect();
+        let mut map = TiledGrid::with_threshold(c.grid.resolution_m, c.grid.occupied_threshold_log_odds);
+        for &(r, k) in &self.draws {
+            if let Some(scan) = &self.scans[r][k] {
+                integrate_scan(&mut map, &c.grid, &paths[r][k].1, &scan.prepare(&c.sensor));
+            }
+        }
+        ClosedLoops { paths, map, updates: self.updates, stats }
+    }
+}
+
+impl ClosedLoops {
+    /// Robot r's path, `filter` being the filter's path now (scan order): the closed
+    /// pose at a scan the job had, else the filter's pose carried from the nearest
+    /// (by scan index) closed scan: closed(a) · filter(a)⁻¹ · filter(i). The filter's
+    /// path unchanged for a robot the job did not have.
+    pub(super) fn correct(&self, r: usize, filter: &[(u32, Pose2)]) -> InstancePath {
+        let closed = &self.paths[r];
+        if closed.is_empty() {
+            return filter.to_vec();
+        }
+        let nearest = |i: u32| -> usize {
+            let k = closed.partition_point(|x| x.0 < i);
+            match (k.checked_sub(1), (k < closed.len()).then_some(k)) {
+                (Some(a), Some(b)) if closed[b].0 - i < i - closed[a].0 => b,
+                (Some(a), _) => a,
+                (None, b) => b.unwrap_or(0),
+            }
+        };
+        filter
+            .iter()
+            .map(|&(i, pose)| {
+                let (a, closed_a) = closed[nearest(i)];
+                if a == i {
+                    return (i, closed_a);
+                }
+                match filter.binary_search_by_key(&a, |x| x.0) {
+                    Ok(f) => (i, closed_a * filter[f].1.between(&pose)),
+                    Err(_) => (i, pose),
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn closed(paths: Vec<InstancePath>) -> ClosedLoops {
+        ClosedLoops { paths, map: TiledGrid::with_threshold(0.05, 0.0), updates: 0, stats: LoopStats::default() }
+    }
+
+    #[test]
+    fn a_scan_the_job_had_takes_its_closed_pose_and_a_later_one_the_filters_motion_since() {
+        let shift = Pose2::new(1.0, -2.0, 0.5);
+        let filter: InstancePath = (0..6u32).map(|i| (i, Pose2::new(i as f64, 0.1 * i as f64, 0.05 * i as f64))).collect();
+        // The job had scans 1..=3, closed to the filter's poses moved by `shift`.
+        let job: InstancePath = filter[1..4].iter().map(|&(i, p)| (i, shift * p)).collect();
+        let path = closed(vec![job]).correct(0, &filter);
+        assert_eq!(path.len(), filter.len());
+        for ((i, p), (j, f)) in path.iter().zip(&filter) {
+            assert_eq!(i, j);
+            // Scans 0 (acausal, before the job's first) and 4, 5 (since) are carried by
+            // the filter's motion from scan 1 and scan 3: the same rigid shift.
+            let want = shift * *f;
+            assert!((p.x - want.x).abs() < 1e-12 && (p.y - want.y).abs() < 1e-12 && (p.theta - want.theta).abs() < 1e-12, "{i}");
+        }
+    }
+
+    #[test]
+    fn a_robot_the_job_did_not_have_keeps_the_filters_path() {
+        let filter: InstancePath = (0..3u32).map(|i| (i, Pose2::new(i as f64, 0.0, 0.0))).collect();
+        assert_eq!(closed(vec![Vec::new()]).correct(0, &filter), filter);
+    }
+}
