@@ -138,7 +138,7 @@ REFINED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "refined.toml
 def test_refined_config_keeps_intel_straight_where_the_plain_filter_bends(tmp_path):
     """Seed 3 is one of the plain filter's bad Intel seeds (0.209 m, bent early loops,
     without loop closing); with `configs/refined.toml` it gives 0.038 m before loop
-    closing (README, Refinement)."""
+    closing (docs/design/refinement.md)."""
     out = tmp_path / "intel-refined"
     assert main(["map", str(DATASETS / "intel.clf.gz"), "-o", str(out), "-q", "--seed", "3",
                  "--config", str(REFINED_CONFIG)]) == 0

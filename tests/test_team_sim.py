@@ -324,7 +324,7 @@ def test_fig8_virtual_mode_with_the_refinement_keeps_the_backward_paths_whole(fi
     """`configs/refined.toml` on the Fig. 8 team: only causal instances climb. Climbing
     the acausal ones pulled them towards what their later scans had mapped, so the
     backward paths came out 2% short and the ATE 0.12-0.18 m at this seed; with causal
-    climbs only it is 0.015-0.034 m (README, Refinement)."""
+    climbs only it is 0.015-0.034 m (docs/design/refinement.md)."""
     out = tmp_path / "out"
     r = run_cli("team", str(fig8), "-o", str(out), "--particles", str(PARTICLES), "--seed", str(TEAM_SEED),
                 "--mode", "virtual", "--config", str(REFINED_CONFIG), "-q")

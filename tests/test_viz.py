@@ -52,16 +52,17 @@ def test_all_unknown_map_and_no_paths(tmp_path):
     assert width > 100 and height > 100
 
 
-def test_big_map_is_fast(tmp_path):
-    import time
+def test_a_big_map_is_drawn(tmp_path):
+    # (Its speed is the benchmarks' business, not a test's.)
+    import matplotlib.image
 
     rng = np.random.default_rng(0)
     prob = np.full((1000, 1000), np.nan)
     prob[100:900, 100:900] = rng.uniform(0.0, 1.0, (800, 800))
     xy = np.cumsum(rng.normal(0, 0.05, (15000, 2)), axis=0) + 25.0
-    start = time.perf_counter()
     plot_map(tmp_path / "big.png", prob, 0.05, (0.0, 0.0), paths=[MapPath("walk", xy)])
-    assert time.perf_counter() - start < 10.0
+    grey = matplotlib.image.imread(tmp_path / "big.png")[..., :3].mean(axis=2)
+    assert (grey < 0.2).mean() > 0.01 and (grey > 0.8).mean() > 0.01, "occupied and free cells drawn"
 
 
 def test_colours():

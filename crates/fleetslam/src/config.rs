@@ -378,7 +378,7 @@ pub struct MotionConfig {
 
 impl Default for MotionConfig {
     // Sized for laser-stabilized odometry, the default motion source; raw odometry
-    // wants about three to five times more (see README, "Raw odometry").
+    // wants about three to five times more (see docs/mapping.md, "Raw odometry").
     fn default() -> Self {
         MotionConfig {
             translation_noise_per_m: 0.02,
