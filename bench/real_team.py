@@ -37,6 +37,7 @@ from typing import Dict, List, Tuple
 import numpy as np
 
 from fleetslam.evaluation import evaluate_relations
+from fleetslam.geometry import compose, inverse, wrap_angle
 from fleetslam.evaluation.relations import load_relations
 from fleetslam.io import read_tum
 
@@ -49,14 +50,11 @@ def open_text(path: Path):
     return gzip.open(path, "rt") if path.suffix == ".gz" else open(path, encoding="utf-8")
 
 
-def compose(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2])))
-
-
-def inverse(a):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+def in_frame(frame, pose):
+    """frame * pose, its heading wrapped."""
+    moved = compose(frame, pose)
+    moved[2] = wrap_angle(moved[2])
+    return moved
 
 
 def parse_seeds(text: str) -> List[int]:
@@ -150,10 +148,10 @@ def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out:
             g = list(f)
             t = float(f[-3]) + shift[k]
             g[-3] = g[-1] = f"{t:.6f}"
-            g[odom_at] = [f"{v:.6f}" for v in compose(frame, pose)]
+            g[odom_at] = [f"{v:.6f}" for v in in_frame(frame, pose)]
             if f[0] == "FLASER":
                 laser = tuple(float(v) for v in f[2 + n: 2 + n + 3])
-                g[2 + n: 2 + n + 3] = [f"{v:.6f}" for v in compose(frame, laser)]
+                g[2 + n: 2 + n + 3] = [f"{v:.6f}" for v in in_frame(frame, laser)]
             rows.append(" ".join(g))
             for name, x, y, yaw in after.get(li, []):
                 rows.append(f"ROBOTSEEN {name} {x:.6f} {y:.6f} {yaw:.6f} {t:.6f} realteam {t:.6f}")

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from fleetslam.evaluation.team import TeamEvaluation, apply_se2, dilate, evaluate_team, fit_se2
+from fleetslam.evaluation.team import TeamEvaluation, dilate, evaluate_team, fit_se2
+from fleetslam.geometry import apply_se2, inverse
 from fleetslam.io import write_map, write_tum
 
 RESOLUTION_M = 0.05
@@ -43,12 +44,6 @@ def _grid(origin_xy, shape, world_from_grid=(0.0, 0.0, 0.0), prob_of=_world_prob
     return prob_of(world).reshape(shape)
 
 
-def _inverse(transform):
-    x, y, theta = transform
-    c, s = math.cos(theta), math.sin(theta)
-    return (-(c * x + s * y), s * x - c * y, -theta)
-
-
 def _truth_trajectories():
     """Three robots driving loops in the room, 10 scans a second for 40 s."""
     t = np.arange(400) * 0.1
@@ -66,7 +61,7 @@ def team(tmp_path):
     """A truth folder and an OUTDIR: the estimate is the truth in another frame plus noise."""
     truthdir, outdir = tmp_path / "dataset" / "truth", tmp_path / "out"
     truth = _truth_trajectories()
-    estimate_from_truth = _inverse(TRUTH_FROM_ESTIMATE)
+    estimate_from_truth = inverse(TRUTH_FROM_ESTIMATE)
     rng = np.random.default_rng(3)
     for name, (stamps, poses) in truth.items():
         write_tum(truthdir / f"{name}.tum", stamps, poses)

@@ -9,14 +9,12 @@ offline `fleetslam team` run's on the same logs."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh", reason="fleetslam node needs eclipse-zenoh (pip install eclipse-zenoh)")

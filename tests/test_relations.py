@@ -14,7 +14,7 @@ from fleetslam.evaluation import (
     evaluate_relations_files,
     load_relations,
 )
-from fleetslam.evaluation.relations import relative_poses
+from fleetslam.geometry import relative_poses
 from fleetslam.io import FormatError, write_tum
 
 DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import os
-import platform
-import resource
 import sys
 import time
 from dataclasses import dataclass, field
@@ -16,20 +13,14 @@ import numpy as np
 
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
-from fleetslam.io import write_map, write_tum
+from fleetslam.io import write_tum
 from fleetslam.io.bags import read_input
+from fleetslam.results import peak_rss_bytes, run_timings, write_config, write_mapper_map, write_run_json
 from fleetslam.viz import MapPath, plot_drift, plot_map
 
 #: Scans handed to the engine per call: small enough for a smooth progress bar and a
 #: prompt Ctrl-C, large enough that the call overhead does not show.
 CHUNK_SCANS = 100
-
-
-def log_odds_to_probability(log_odds: np.ndarray) -> np.ndarray:
-    """Occupancy probabilities; cells never observed (log-odds exactly 0) are NaN."""
-    prob = 1.0 / (1.0 + np.exp(-log_odds.astype(np.float64)))
-    prob[log_odds == 0.0] = np.nan
-    return prob
 
 
 @dataclass
@@ -40,46 +31,21 @@ class MapResult:
 
 
 class _NullProgress:
-    def update(self, n: int) -> None:
+    def update(self, n: float) -> None:
         pass
 
     def close(self) -> None:
         pass
 
 
-def _progress(total: int, enabled: bool, desc: str):
+def progress_bar(total: float, enabled: bool, desc: str, unit: str = "scan"):
+    """A progress bar on stderr (tqdm), or one that shows nothing."""
     if not enabled:
         return _NullProgress()
     from tqdm import tqdm
 
     # disable=None: no bar when stderr is not a terminal (CI logs, pipes).
-    return tqdm(total=total, unit="scan", desc=desc, dynamic_ncols=True, file=sys.stderr, disable=None)
-
-
-def run_timings(t_start: float, t_read: float, t_mapped: float, t_written: float, cpu_start: float,
-                data_secs: float, update_secs: np.ndarray) -> Dict[str, Any]:
-    """run.json's timings of a run: its phases (perf_counter marks), CPU time, the data's
-    duration and real-time factor, and the filter's time per update (ms)."""
-    mapping_secs = t_mapped - t_read
-    n = len(update_secs)
-    return {
-        "read_secs": t_read - t_start,
-        "mapping_secs": mapping_secs,
-        "write_secs": t_written - t_mapped,
-        "total_secs": t_written - t_start,
-        "cpu_secs": time.process_time() - cpu_start,
-        "data_secs": data_secs,
-        "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
-        "updates": n,
-        "update_ms_mean": float(update_secs.mean() * 1e3) if n else None,
-        "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if n else None,
-        "update_ms_max": float(update_secs.max() * 1e3) if n else None,
-    }
-
-
-def peak_rss_bytes() -> int:
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return rss if platform.system() == "Darwin" else rss * 1024
+    return tqdm(total=total, unit=unit, desc=desc, dynamic_ncols=True, file=sys.stderr, disable=None)
 
 
 #: Overrides that turn the mapper into "lodometry alone": one particle that follows
@@ -127,11 +93,11 @@ def run_map(
 
     # Write the config before the long part, so it is there whatever happens next.
     outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / "config.toml").write_text(mapper.config_toml, encoding="utf-8")
+    write_config(outdir, mapper.config_toml)
 
     # Run the filter over the scans, in chunks so progress shows and Ctrl-C works.
     interrupted = False
-    bar = _progress(len(mapper), progress, Path(log_path).name)
+    bar = progress_bar(len(mapper), progress, Path(log_path).name)
     try:
         while not mapper.done:
             bar.update(mapper.step(CHUNK_SCANS))
@@ -158,9 +124,7 @@ def run_map(
     # Write what the filter holds: trajectory, map, picture.
     stamps, poses = mapper.trajectory()
     write_tum(outdir / "trajectory.tum", stamps, poses)
-    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
-    prob = log_odds_to_probability(log_odds)
-    write_map(outdir / "map", prob, resolution_m, origin_xy)
+    prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
     plot_map(
         outdir / "map.png",
         prob,
@@ -212,5 +176,5 @@ def run_map(
         "peak_rss_bytes": peak_rss_bytes(),
         "outputs": outputs,
     }
-    (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_run_json(outdir / "run.json", summary)
     return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)

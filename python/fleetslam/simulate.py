@@ -19,7 +19,8 @@ import numpy as np
 
 from fleetslam import _native
 from fleetslam.io import read_map, write_map, write_tum
-from fleetslam.io.mapfiles import _read_image
+from fleetslam.io.mapfiles import read_image
+from fleetslam.pipeline import progress_bar
 
 #: Steps handed to the engine per call (10 simulated seconds at 20 Hz): a smooth
 #: progress bar and a prompt Ctrl-C.
@@ -63,28 +64,12 @@ def load_world(path: PathLike, resolution_m: float = IMAGE_RESOLUTION_M) -> Tupl
             occupied = ~(prob < 0.5)  # NaN (unknown) -> occupied
         return np.ascontiguousarray(occupied, dtype=np.uint8), res, origin
     if suffix == ".png":
-        value, alpha = _read_image(path, raw=False)  # grey and alpha on 0..255
+        value, alpha = read_image(path, raw=False)  # grey and alpha on 0..255
         occupied = value < 127.5
         if alpha is not None:
             occupied |= alpha <= 0.0
         return np.ascontiguousarray(occupied[::-1], dtype=np.uint8), float(resolution_m), (0.0, 0.0)
     raise ValueError(f"{path}: a world is a map_server .yaml or a .png image, not {suffix or 'a file without a suffix'}")
-
-
-class _NullProgress:
-    def update(self, n: float) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total_s: float, enabled: bool):
-    if not enabled:
-        return _NullProgress()
-    from tqdm import tqdm
-
-    return tqdm(total=round(total_s, 3), unit="sim s", desc="simulate", dynamic_ncols=True, file=sys.stderr, disable=None)
 
 
 def simulate_team(
@@ -139,7 +124,7 @@ def simulate_team(
     # Run in chunks (GIL released in the engine), so progress shows and Ctrl-C works.
     interrupted = False
     hz = sim.step_hz
-    bar = _progress((sim.total_steps - 1) / hz, progress)
+    bar = progress_bar(round((sim.total_steps - 1) / hz, 3), progress, "simulate", unit="sim s")
     try:
         while not sim.done:
             ran = sim.step(CHUNK_STEPS)

@@ -16,8 +16,6 @@ A team dataset is a folder with one CARMEN log per robot (``<robot>.clf`` or
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import os
 import sys
@@ -30,13 +28,14 @@ import numpy as np
 
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml, tomllib
-from fleetslam.io import FormatError, write_map, write_tum
-from fleetslam.pipeline import MapResult, _progress, log_odds_to_probability, peak_rss_bytes, run_timings
+from fleetslam.io import FormatError, write_map
+from fleetslam.io.teamfolder import team_logs
+from fleetslam.pipeline import MapResult, progress_bar
+from fleetslam.results import (log_odds_to_probability, peak_rss_bytes, run_timings, write_config, write_encounters,
+                               write_mapper_map, write_run_json, write_team_trajectories)
 
 #: Events (scans and detections of all robots) handed to the engine per call.
 CHUNK_EVENTS = 200
-
-LOG_SUFFIXES = (".clf.gz", ".clf")
 
 #: Warnings printed in the summary; run.json has them all.
 MAX_PRINTED_WARNINGS = 5
@@ -68,32 +67,17 @@ class TeamDataset:
         }
 
 
-def robot_name(path: Path) -> Optional[str]:
-    """The robot a log belongs to (its file stem), or None if it is not a team log."""
-    for suffix in LOG_SUFFIXES:
-        if path.name.endswith(suffix) and len(path.name) > len(suffix):
-            return path.name[: -len(suffix)]
-    return None
-
-
 def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
     """Finds the logs of a team folder and reads its team.toml; raises FormatError
     naming the file (and field) on bad input."""
     folder = Path(folder)
-    if not folder.is_dir():
-        raise FormatError(folder, "not a folder (a team dataset is a folder of <robot>.clf logs)")
-    logs = sorted((name, p) for p in folder.iterdir() if p.is_file() and (name := robot_name(p)) is not None)
+    logs = team_logs(folder)
     names = [n for n, _ in logs]
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise FormatError(folder, f"robot {repeated[0]!r} has both a .clf and a .clf.gz log; keep one")
-    if not logs:
-        raise FormatError(folder, "no robot logs found (expected <robot>.clf or <robot>.clf.gz files)")
     team = TeamDataset(folder=folder, logs=logs, origin=names[0])
     path = folder / "team.toml"
     if path.exists():
         team.team_toml = path
-        _read_team_toml(path, team, names)
+        read_team_toml(path, team, names)
     if origin is not None:
         team.origin = origin
     if team.origin not in names:
@@ -116,7 +100,7 @@ def load_team_bag(bag: Path, origin: Optional[str] = None, topics=None) -> TeamD
     return team
 
 
-def _read_team_toml(path: Path, team: TeamDataset, names: List[str]) -> None:
+def read_team_toml(path: Path, team: TeamDataset, names: List[str]) -> None:
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
@@ -207,10 +191,10 @@ def run_team(
     )
     config = parse_toml(mapper.config_toml)
     outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / "config.toml").write_text(mapper.config_toml, encoding="utf-8")
+    write_config(outdir, mapper.config_toml)
 
     interrupted = False
-    bar = _progress(mapper.event_count, progress, f"team {team.folder.name}")
+    bar = progress_bar(mapper.event_count, progress, f"team {team.folder.name}")
     try:
         while not mapper.done:
             bar.update(mapper.step(CHUNK_EVENTS))
@@ -241,27 +225,20 @@ def run_team(
     encounters = mapper.encounters()
 
     # Trajectories and paths of the robots that joined.
-    traj_dir = outdir / "trajectories"
-    traj_dir.mkdir(exist_ok=True)
-    for old in traj_dir.glob("*.tum"):
-        old.unlink()
+    trajectories = write_team_trajectories(outdir, mapper, reports)
     paths: Dict[str, List[Tuple[str, np.ndarray]]] = {}
     spans: Dict[str, list] = {}
     for r, report in enumerate(reports):
         name = report["name"]
         if not report["joined"]:
             continue
-        stamps, poses = mapper.trajectory(r)
-        if len(stamps):
-            write_tum(traj_dir / f"{name}.tum", stamps, poses)
+        stamps, _ = trajectories[name]
         causal, acausal = mapper.instance_paths(r)
         paths[name] = [(kind, p[:, :2]) for kind, p in (("causal", causal), ("acausal", acausal)) if len(p) > 1]
         split = report["joined_at"] if report["via"] in ("causal", "acausal") and config["team"]["mode"] == "virtual" else None
         spans[name] = _spans(stamps, split)
 
-    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
-    prob = log_odds_to_probability(log_odds)
-    write_map(outdir / "map", prob, resolution_m, origin_xy)
+    prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
     joined = [r["name"] for r in reports if r["joined"]]
     plot_team_map(
         outdir / "map.png",
@@ -273,12 +250,7 @@ def run_team(
         f"{config['filter']['particles']} particles",
         colors=colors,
     )
-    with open(outdir / "encounters.csv", "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome"])
-        for e in encounters:
-            w.writerow([f"{e['stamp']:.6f}", e["observer"], e["observed"], f"{e['x']:.4f}", f"{e['y']:.4f}",
-                        f"{e['theta']:.4f}", e["instance"], e["outcome"]])
+    write_encounters(outdir / "encounters.csv", encounters)
     plot_encounter_diagram(
         outdir / "encounters.png",
         [{"name": r["name"], "first_stamp": r["first_stamp"], "last_stamp": r["last_stamp"], "in_map": spans.get(r["name"], [])}
@@ -361,7 +333,7 @@ def run_team(
         "peak_rss_bytes": peak_rss_bytes(),
         "outputs": outputs + ["run.json"],
     }
-    (outdir / "run.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_run_json(outdir / "run.json", summary)
     return MapResult(outdir=outdir, summary=summary, interrupted=interrupted)
 
 

@@ -6,6 +6,7 @@
 
 use fleetslam::config::Config;
 use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog, ScanOdometry};
+use fleetslam::input::InputError;
 use fleetslam::slam::{SingleRobotMapper, SlamError};
 use fleetslam::io::arrays::LogArrays;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
@@ -61,11 +62,15 @@ pub(crate) fn loop_stats_dict<'py>(py: Python<'py>, l: &fleetslam::loops::LoopSt
     Ok(d)
 }
 
+/// A log that gives no input: a format error (it names the file, line and field).
+pub(crate) fn input_err(e: InputError) -> PyErr {
+    LogFormatError::new_err(e.to_string())
+}
+
 pub(crate) fn to_py_err(e: SlamError) -> PyErr {
     match e {
-        SlamError::Parse(e) => LogFormatError::new_err(e.to_string()),
+        SlamError::Input(e) => input_err(e),
         SlamError::Config(e) => ConfigError::new_err(e.to_string()),
-        e @ SlamError::NoScans { .. } => LogFormatError::new_err(e.to_string()),
     }
 }
 
@@ -142,6 +147,40 @@ impl PyCarmenLog {
         let poses = self.inner.scan_odometry_by(&scans, how).map_err(|e| LogFormatError::new_err(e.to_string()))?;
         Ok(poses_array(py, &poses))
     }
+    /// What a mapper gets of the scans of the config's `[input]` laser (its odometry
+    /// choice and geometry overrides applied), as `Mapper.scan_records`.
+    #[pyo3(signature = (config_toml = "", config_source = "config"))]
+    fn scan_records<'py>(&self, py: Python<'py>, config_toml: &str, config_source: &str) -> PyResult<Bound<'py, PyDict>> {
+        let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
+        let records = fleetslam::input::scan_records(&self.inner, &config.input).map_err(input_err)?;
+        records_dict(py, &records)
+    }
+    /// The log's ROBOTSEEN lines: (stamp, observed robot, (x, y, theta) of its centre
+    /// in the observer's robot frame), in file order.
+    fn detections(&self) -> Vec<(f64, String, (f64, f64, f64))> {
+        self.inner
+            .detections
+            .iter()
+            .map(|d| (d.stamp_secs, d.observed.clone(), (d.observed_in_observer.x, d.observed_in_observer.y, d.observed_in_observer.theta)))
+            .collect()
+    }
+}
+
+/// Scan records as a dict of stamps (N,), odometry (N, 3), angle_min (N,),
+/// angle_increment (N,), max_range (N,), robot_from_laser (N, 3) and ranges (a list
+/// of N float32 arrays).
+fn records_dict<'py>(py: Python<'py>, records: &[fleetslam::input::ScanRecord]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new_bound(py);
+    let column = |f: fn(&fleetslam::input::ScanRecord) -> f64| records.iter().map(f).collect::<Vec<f64>>();
+    d.set_item("stamps", PyArray1::from_vec_bound(py, column(|r| r.stamp_secs)))?;
+    d.set_item("odometry", poses_array(py, &records.iter().map(|r| r.odom).collect::<Vec<_>>()))?;
+    d.set_item("angle_min", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_min_rad)))?;
+    d.set_item("angle_increment", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_increment_rad)))?;
+    d.set_item("max_range", PyArray1::from_vec_bound(py, column(|r| r.scan.max_range_m)))?;
+    d.set_item("robot_from_laser", poses_array(py, &records.iter().map(|r| r.scan.robot_from_laser).collect::<Vec<_>>()))?;
+    let ranges: Vec<Bound<'py, PyArray1<f32>>> = records.iter().map(|r| PyArray1::from_slice_bound(py, &r.scan.ranges_m)).collect();
+    d.set_item("ranges", ranges)?;
+    Ok(d)
 }
 
 fn scan_odometry_from(name: &str) -> PyResult<ScanOdometry> {
@@ -326,19 +365,7 @@ impl PyMapper {
     /// angle_min (N,), angle_increment (N,), max_range (N,), robot_from_laser (N, 3)
     /// and ranges (a list of N float32 arrays).
     fn scan_records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let records = self.inner.records();
-        let d = PyDict::new_bound(py);
-        let column = |f: fn(&fleetslam::slam::ScanRecord) -> f64| records.iter().map(f).collect::<Vec<f64>>();
-        d.set_item("stamps", PyArray1::from_vec_bound(py, column(|r| r.stamp_secs)))?;
-        d.set_item("odometry", poses_array(py, &records.iter().map(|r| r.odom).collect::<Vec<_>>()))?;
-        d.set_item("angle_min", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_min_rad)))?;
-        d.set_item("angle_increment", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_increment_rad)))?;
-        d.set_item("max_range", PyArray1::from_vec_bound(py, column(|r| r.scan.max_range_m)))?;
-        d.set_item("robot_from_laser", poses_array(py, &records.iter().map(|r| r.scan.robot_from_laser).collect::<Vec<_>>()))?;
-        let ranges: Vec<Bound<'py, PyArray1<f32>>> =
-            records.iter().map(|r| PyArray1::from_slice_bound(py, &r.scan.ranges_m)).collect();
-        d.set_item("ranges", ranges)?;
-        Ok(d)
+        records_dict(py, self.inner.records())
     }
 
     /// Indices of the scans on the best particle's path.

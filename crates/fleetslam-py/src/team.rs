@@ -1,6 +1,6 @@
 //! Bindings of the team filter.
 
-use crate::{dense_map, grid_memory_dict, guarded, loop_stats_dict, poses_array, to_py_err, ConfigError, DenseMap, PyCarmenLog};
+use crate::{dense_map, grid_memory_dict, guarded, input_err, loop_stats_dict, poses_array, ConfigError, DenseMap, PyCarmenLog};
 use fleetslam::config::Config;
 use fleetslam::team::{ClosedLoops, LoopJob, TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
@@ -56,7 +56,7 @@ impl PyTeamMapper {
             .allow_threads(|| {
                 guarded(&source, || logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, input)).collect::<Result<Vec<_>, _>>())
             })?
-            .map_err(to_py_err)?;
+            .map_err(input_err)?;
         let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
         let inner = guarded(&source, || TeamMapper::new(data, spec, config))?.map_err(team_err)?;
         Ok(PyTeamMapper { inner, source })

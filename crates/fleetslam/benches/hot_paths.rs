@@ -32,7 +32,7 @@ use fleetslam::frontend::{lodometry_for_records, Lodometry};
 use fleetslam::grid::TiledGrid;
 use fleetslam::io::carmen::{read_carmen, LaserScan};
 use fleetslam::models::{integrate_scan, PreparedScan, SensorModel};
-use fleetslam::slam::{scan_records, ScanRecord};
+use fleetslam::input::{scan_records, ScanRecord};
 use fleetslam::Pose2;
 use std::path::PathBuf;
 use std::sync::OnceLock;

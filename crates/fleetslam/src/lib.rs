@@ -7,6 +7,7 @@ pub mod filter;
 pub mod frontend;
 pub mod geometry;
 pub mod grid;
+pub mod input;
 pub mod io;
 pub mod loops;
 pub mod models;

@@ -9,7 +9,7 @@ use fleetslam::frontend::{
 use fleetslam::geometry::normalize_angle;
 use fleetslam::io::carmen::LaserScan;
 use fleetslam::models::PreparedScan;
-use fleetslam::slam::ScanRecord;
+use fleetslam::input::ScanRecord;
 use fleetslam::Pose2;
 use std::f64::consts::PI;
 

@@ -8,7 +8,7 @@ use fleetslam::config::SensorConfig;
 use fleetslam::frontend::{lodometry_for_records, LodometryConfig};
 use fleetslam::geometry::normalize_angle;
 use fleetslam::io::carmen::read_carmen;
-use fleetslam::slam::ScanRecord;
+use fleetslam::input::ScanRecord;
 use fleetslam::Pose2;
 use std::path::PathBuf;
 use std::time::Instant;

@@ -8,7 +8,7 @@
 use fleetslam::config::{Config, TeamMode};
 use fleetslam::geometry::normalize_angle;
 use fleetslam::io::carmen::{LaserScan, RobotSeen};
-use fleetslam::slam::ScanRecord;
+use fleetslam::input::ScanRecord;
 use fleetslam::team::{InstanceKind, Outcome, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
 use std::collections::BTreeMap;

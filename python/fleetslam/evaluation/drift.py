@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .relations import relative_poses
+from ..geometry import relative_poses
 
 
 def interval_errors(stamps_secs: np.ndarray, reference: np.ndarray, estimate: np.ndarray, interval_secs: float = 2.0) -> np.ndarray:

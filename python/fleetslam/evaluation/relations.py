@@ -17,6 +17,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from ..geometry import relative_poses
 from ..io import FormatError, PathLike, number_rows
 from ..io.tum import read_tum
 
@@ -128,22 +129,6 @@ def load_relations(path: PathLike) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped into [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def relative_poses(from_poses: np.ndarray, to_poses: np.ndarray) -> np.ndarray:
-    """``from^-1 (+) to`` for arrays of SE(2) poses ``(..., 3)`` of x, y, theta."""
-    a = np.asarray(from_poses, dtype=np.float64)
-    b = np.asarray(to_poses, dtype=np.float64)
-    dx = b[..., 0] - a[..., 0]
-    dy = b[..., 1] - a[..., 1]
-    c = np.cos(a[..., 2])
-    s = np.sin(a[..., 2])
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[..., 2] - a[..., 2])], axis=-1)
-
-
 def match_stamps(
     stamps_secs: np.ndarray, queries_secs: np.ndarray, tolerance_secs: float
 ) -> Tuple[np.ndarray, np.ndarray]:
@@ -242,7 +227,5 @@ __all__ = [
     "load_relations",
     "evaluate_relations",
     "evaluate_relations_files",
-    "relative_poses",
     "match_stamps",
-    "wrap_angle",
 ]

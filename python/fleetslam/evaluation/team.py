@@ -31,10 +31,12 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from ..geometry import apply_se2, relative_poses, wrap_angle
 from ..io import FormatError, PathLike
 from ..io.mapfiles import read_map
 from ..io.tum import read_tum
-from .relations import match_stamps, relative_poses, wrap_angle
+
+from .relations import match_stamps
 
 OCCUPIED_PROB = 0.65  # map_server's trinary reading: at or above, occupied
 FREE_PROB = 0.196  # at or below, free
@@ -237,19 +239,6 @@ def fit_se2(source_xy: np.ndarray, target_xy: np.ndarray) -> Tuple[float, float,
     x = target_mean[0] - (c * source_mean[0] - s * source_mean[1])
     y = target_mean[1] - (s * source_mean[0] + c * source_mean[1])
     return float(x), float(y), theta
-
-
-def apply_se2(transform: Tuple[float, float, float], poses: np.ndarray) -> np.ndarray:
-    """``transform (+) pose`` for poses ``(N, 3)`` (or positions ``(N, 2)``)."""
-    x, y, theta = transform
-    poses = np.asarray(poses, dtype=np.float64)
-    c, s = math.cos(theta), math.sin(theta)
-    out = poses.copy()
-    out[:, 0] = c * poses[:, 0] - s * poses[:, 1] + x
-    out[:, 1] = s * poses[:, 0] + c * poses[:, 1] + y
-    if poses.shape[1] > 2:
-        out[:, 2] = wrap_angle(poses[:, 2] + theta)
-    return out
 
 
 # --------------------------------------------------------------------------

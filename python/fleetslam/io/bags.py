@@ -38,11 +38,12 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from fleetslam.io import FormatError, PathLike
+from fleetslam.geometry import compose
+from fleetslam.io.errors import FormatError, PathLike
 
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
@@ -67,12 +68,6 @@ def _yaw(q) -> float:
 
 def _frame(name: str) -> str:
     return name.lstrip("/")
-
-
-def _compose(a: Tuple[float, float, float], b: Tuple[float, float, float]) -> Tuple[float, float, float]:
-    """a_from_c = a_from_b * b_from_c, in SE(2)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
 
 
 def _open(path: Path):
@@ -147,7 +142,7 @@ def _mount(static: Dict[Tuple[str, str], list], laser_frame: str, base_frame: Op
     frame, base_from_laser, hops = laser_frame, (0.0, 0.0, 0.0), 0
     while frame != base_frame and frame in parent_of and hops < 32:
         parent, parent_from_frame = parent_of[frame]
-        base_from_laser = _compose(parent_from_frame, base_from_laser)
+        base_from_laser = tuple(float(v) for v in compose(parent_from_frame, base_from_laser))
         frame, hops = parent, hops + 1
     if base_frame is not None and frame != base_frame:
         return (0.0, 0.0, 0.0)  # the laser frame is not below the base frame
@@ -377,57 +372,10 @@ def read_team_bag(path: PathLike, topics: Optional[TeamTopics] = None) -> Dict[s
         reader.close()
 
 
-def _parse_team_clf(path: Path) -> dict:
-    """What a team bag needs of one robot's CARMEN log (FLASER or ROBOTLASER1 scans,
-    each with the odometry pose it carries, and ROBOTSEEN lines)."""
-    import gzip
-
-    opener = gzip.open if path.name.endswith(".gz") else open
-    scans, seen = [], []
-    flaser_max = 81.9
-    with opener(path, "rt", encoding="utf-8", errors="replace") as f:
-        for line in f:
-            t = line.split()
-            if not t:
-                continue
-            if t[0] == "PARAM" and len(t) > 2 and t[1] == "robot_front_laser_max":
-                flaser_max = float(t[2])
-            elif t[0] == "FLASER":
-                n = int(t[1])
-                v = [float(x) for x in t[2 + n: 2 + n + 6]]
-                scans.append(dict(stamp=float(t[-3]), ranges=np.array(t[2: 2 + n], dtype=np.float32), angle_min=-math.pi / 2,
-                                  inc=_flaser_increment(n),
-                                  max_range=None, laser=tuple(v[:3]), robot=tuple(v[3:6])))
-            elif t[0] == "ROBOTLASER1":
-                n = int(t[8])
-                m = int(t[9 + n])
-                k = 10 + n + m
-                v = [float(x) for x in t[k: k + 6]]
-                scans.append(dict(stamp=float(t[-3]), ranges=np.array(t[9: 9 + n], dtype=np.float32), angle_min=float(t[2]),
-                                  inc=float(t[4]), max_range=float(t[5]), laser=tuple(v[:3]), robot=tuple(v[3:6])))
-            elif t[0] == "ROBOTSEEN":
-                seen.append((float(t[5]), t[1], (float(t[2]), float(t[3]), float(t[4]))))
-    for sc in scans:
-        if sc["max_range"] is None:
-            sc["max_range"] = flaser_max
-    return dict(scans=scans, seen=seen)
-
-
-def _flaser_increment(n: int) -> float:
-    """The beam step the CARMEN reader gives FLASER scans (carmen.rs, flaser_angle_increment_rad)."""
-    return 0.0 if n < 2 else math.pi / 180 if n == 180 else math.pi / 360 if n == 360 else math.pi / (n - 1)
-
-
-def _between(a, b) -> Tuple[float, float, float]:
-    """a^-1 * b in SE(2)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return (c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])))
-
-
 def write_team_bag(team_dir: PathLike, out_path: PathLike, topics: Optional[TeamTopics] = None) -> Path:
-    """Writes a team dataset folder (``<robot>.clf[.gz]`` logs with FLASER or
-    ROBOTLASER1 scans and ROBOTSEEN lines) as a ROS 2 team bag in the convention
+    """Writes a team dataset folder (``<robot>.clf[.gz]`` logs, read by the engine's
+    CARMEN reader: their front laser's scans, each with the odometry pose it carries,
+    and their ROBOTSEEN lines) as a ROS 2 team bag in the convention
     :func:`read_team_bag` reads: per robot ``/<robot>/scan`` (LaserScan, frame
     ``<robot>/laser``), ``/<robot>/odom`` (Odometry ``<robot>/odom`` ->
     ``<robot>/base_link``, one message per scan: the odometry pose the scan carries),
@@ -441,9 +389,9 @@ def write_team_bag(team_dir: PathLike, out_path: PathLike, topics: Optional[Team
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from fleetslam.team import load_team
+    from fleetslam import _native
+    from fleetslam.io.teamfolder import team_logs
 
-    team = load_team(Path(team_dir))
     names = topics or TeamTopics()
     out = Path(out_path)
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -468,31 +416,37 @@ def write_team_bag(team_dir: PathLike, out_path: PathLike, topics: Optional[Team
     messages = []  # (stamp, order, topic, msgtype, msg)
     mounts = []
     t_first = math.inf
-    for name, log_path in team.logs:
-        data = _parse_team_clf(log_path)
-        if not data["scans"]:
-            raise FormatError(log_path, "no FLASER or ROBOTLASER1 scans to write")
-        first = data["scans"][0]
-        t_first = min(t_first, first["stamp"])
-        mount = _between(first["robot"], first["laser"])
+    for name, log_path in team_logs(team_dir):
+        log = _native.read_carmen(os.fspath(log_path))  # (its errors name the file, line and field)
+        records = log.scan_records()  # laser 1, each scan's own odometry, as the mappers read it
+        stamps = records["stamps"]
+        if not len(stamps):
+            raise FormatError(log_path, "no laser scans to write")
+        t_first = min(t_first, float(stamps[0]))
+        mount = records["robot_from_laser"][0]
         mounts.append(T["geometry_msgs/msg/TransformStamped"](
-            header=header(first["stamp"], f"{name}/base_link"), child_frame_id=f"{name}/laser",
+            header=header(float(stamps[0]), f"{name}/base_link"), child_frame_id=f"{name}/laser",
             transform=T["geometry_msgs/msg/Transform"](
-                translation=T["geometry_msgs/msg/Vector3"](x=mount[0], y=mount[1], z=0.0), rotation=quat(mount[2]))))
-        for i, sc in enumerate(data["scans"]):
-            n = len(sc["ranges"])
+                translation=T["geometry_msgs/msg/Vector3"](x=float(mount[0]), y=float(mount[1]), z=0.0),
+                rotation=quat(float(mount[2])))))
+        for i, stamp in enumerate(stamps):
+            stamp = float(stamp)
+            ranges = records["ranges"][i]
+            n, angle_min, inc = len(ranges), float(records["angle_min"][i]), float(records["angle_increment"][i])
             twist = T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=vec0, angular=vec0),
                                                                covariance=zeros36)
-            odom = T[ODOM_TYPE](header=header(sc["stamp"], f"{name}/odom"), child_frame_id=f"{name}/base_link",
-                                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(sc["robot"]), covariance=zeros36),
+            odom = T[ODOM_TYPE](header=header(stamp, f"{name}/odom"), child_frame_id=f"{name}/base_link",
+                                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(records["odometry"][i]),
+                                                                               covariance=zeros36),
                                 twist=twist)
-            scan = T[SCAN_TYPE](header=header(sc["stamp"], f"{name}/laser"), angle_min=float(sc["angle_min"]),
-                                angle_max=float(sc["angle_min"] + sc["inc"] * max(n - 1, 0)), angle_increment=float(sc["inc"]),
-                                time_increment=0.0, scan_time=0.0, range_min=0.0, range_max=float(sc["max_range"]),
-                                ranges=sc["ranges"], intensities=np.zeros(0, dtype=np.float32))
-            messages.append((sc["stamp"], 0, names.odom.format(robot=name), ODOM_TYPE, odom))
-            messages.append((sc["stamp"], 1, names.scan.format(robot=name), SCAN_TYPE, scan))
-        for stamp, observed, p in data["seen"]:
+            scan = T[SCAN_TYPE](header=header(stamp, f"{name}/laser"), angle_min=angle_min,
+                                angle_max=angle_min + inc * max(n - 1, 0), angle_increment=inc,
+                                time_increment=0.0, scan_time=0.0, range_min=0.0,
+                                range_max=float(records["max_range"][i]),
+                                ranges=np.asarray(ranges, dtype=np.float32), intensities=np.zeros(0, dtype=np.float32))
+            messages.append((stamp, 0, names.odom.format(robot=name), ODOM_TYPE, odom))
+            messages.append((stamp, 1, names.scan.format(robot=name), SCAN_TYPE, scan))
+        for stamp, observed, p in log.detections():
             messages.append((stamp, 2, names.detections.format(robot=name), DETECTION_TYPE,
                              T[DETECTION_TYPE](header=header(stamp, observed), pose=pose(p))))
     messages.sort(key=lambda m: (m[0], m[1]))

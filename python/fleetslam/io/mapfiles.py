@@ -17,7 +17,7 @@ from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
-from . import FormatError, PathLike
+from .errors import FormatError, PathLike
 
 # map_server's trinary pixel values.
 OCCUPIED_PIXEL = 0
@@ -162,7 +162,7 @@ def read_map(yaml_path: PathLike) -> Tuple[np.ndarray, float, Tuple[float, float
     image_path = Path(image_name)
     if not image_path.is_absolute():
         image_path = yaml_path.parent / image_path
-    value, alpha = _read_image(image_path, raw=(mode == "raw"))
+    value, alpha = read_image(image_path, raw=(mode == "raw"))
 
     if negate:
         value = 255.0 - value
@@ -272,7 +272,7 @@ def _read_flat_yaml(path: Path) -> Tuple[Dict[str, _YamlValue], Dict[str, int]]:
 # Images
 
 
-def _read_image(path: Path, raw: bool) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+def read_image(path: Path, raw: bool) -> Tuple[np.ndarray, Optional[np.ndarray]]:
     """Return ``(value, alpha)``: grey values on a 0..255 scale and the alpha
     channel (0..255) where there is one."""
     with open(path, "rb") as f:

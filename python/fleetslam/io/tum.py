@@ -12,7 +12,7 @@ from typing import Tuple
 
 import numpy as np
 
-from . import FormatError, PathLike, number_rows
+from .errors import FormatError, PathLike, number_rows
 
 TUM_HEADER = "timestamp x y z qx qy qz qw"
 TUM_FIELDS = ("timestamp", "x", "y", "z", "qx", "qy", "qz", "qw")

@@ -27,7 +27,6 @@ then come out of that order, and the map may differ from an offline run).
 from __future__ import annotations
 
 import base64
-import csv
 import json
 import math
 import os
@@ -44,10 +43,11 @@ import numpy as np
 
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
-from fleetslam.io import FormatError, write_map, write_tum
+from fleetslam.io import FormatError
 from fleetslam.net import wire
 from fleetslam.net.store import RobotLog
-from fleetslam.pipeline import log_odds_to_probability, peak_rss_bytes
+from fleetslam.results import (log_odds_to_probability, peak_rss_bytes, write_config, write_encounters, write_mapper_map,
+                               write_run_json, write_team_trajectories)
 
 #: Events handed to the team filter per call, between checks of the cycle's time.
 STEP_EVENTS = 10
@@ -163,7 +163,7 @@ class Node:
         self.mapper = self._mapper()
         self.config = parse_toml(self.mapper.config_toml)
         self.laser_id = int(self.config["input"]["laser_id"])
-        (self.outdir / "config.toml").write_text(self.mapper.config_toml, encoding="utf-8")
+        write_config(self.outdir, self.mapper.config_toml)
         (self.outdir / "node.json").write_text(json.dumps(opts.settings(), indent=2) + "\n", encoding="utf-8")
         # Release state per robot: lines released, the latest scan stamp, last news.
         now = time.monotonic()
@@ -212,7 +212,7 @@ class Node:
             elif (opts.data / "team.toml").is_file():
                 toml = (opts.data / "team.toml").read_text(encoding="utf-8")
             if robots is None and folder is not None:
-                from fleetslam.team import robot_name
+                from fleetslam.io.teamfolder import robot_name
 
                 robots = sorted({n for p in folder.iterdir() if (n := robot_name(p)) is not None})
             if robots is None:
@@ -251,10 +251,10 @@ class Node:
                                           f"within {self.opts.spec_wait_s:.0f} s; give --robots or --source")
 
     def _mapper(self):
-        from fleetslam.team import TeamDataset, _read_team_toml
+        from fleetslam.team import TeamDataset, read_team_toml
 
         team = TeamDataset(folder=self.opts.data, logs=[], origin=self.robots[0])
-        _read_team_toml(self.opts.data / "team.toml", team, self.robots)
+        read_team_toml(self.opts.data / "team.toml", team, self.robots)
         if team.origin not in self.robots:
             raise FormatError(self.opts.data / "team.toml", f"robot {team.origin!r} is not in the team", field="origin")
         self.spec = team
@@ -630,26 +630,13 @@ class Node:
         """The finished map: map.pgm/yaml, trajectories/<robot>.tum and encounters.csv,
         as `fleetslam team` writes them, and with --bag-out the MCAP file (map, paths,
         map -> <robot>/odom)."""
-        log_odds, resolution_m, origin_xy = self.mapper.map_log_odds()
-        prob = log_odds_to_probability(log_odds)
-        write_map(self.outdir / "map", prob, resolution_m, origin_xy)
+        prob, resolution_m, origin_xy = write_mapper_map(self.outdir, self.mapper)
         if self.opts.bag_out is not None:
             from fleetslam.team import write_team_mcap
 
             write_team_mcap(self.opts.bag_out, self.mapper, self.mapper.reports(), prob, resolution_m, origin_xy)
-        traj = self.outdir / "trajectories"
-        traj.mkdir(exist_ok=True)
-        for i, rep in enumerate(self.mapper.reports()):
-            if rep["joined"]:
-                stamps, poses = self.mapper.trajectory(i)
-                if len(stamps):
-                    write_tum(traj / f"{rep['name']}.tum", stamps, poses)
-        with open(self.outdir / "encounters.csv", "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome"])
-            for e in self.mapper.encounters():
-                w.writerow([f"{e['stamp']:.6f}", e["observer"], e["observed"], f"{e['x']:.4f}", f"{e['y']:.4f}",
-                            f"{e['theta']:.4f}", e["instance"], e["outcome"]])
+        write_team_trajectories(self.outdir, self.mapper, self.mapper.reports())
+        write_encounters(self.outdir / "encounters.csv", self.mapper.encounters())
 
     def close(self) -> None:
         self._drop_loop_job()
@@ -661,7 +648,7 @@ class Node:
         run["config"] = self.config
         run["interrupted"] = not self.mapper.done
         run["loops"] = self.loops
-        (self.outdir / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+        write_run_json(self.outdir / "run.json", run)
         # Publish-to-fsynced-in-this-log latency of every teammate record, for benchmarks.
         np.save(self.outdir / "latencies_s.npy", np.asarray(self.latencies_s, dtype=np.float64))
         self._write_status()

@@ -28,7 +28,7 @@ use super::matcher::{match_scan, MatchResult, SearchWindow};
 use crate::config::SensorConfig;
 use crate::geometry::{normalize_angle, Pose2};
 use crate::models::scan::PreparedScan;
-use crate::slam::{odometry_moves, ScanRecord};
+use crate::input::{odometry_moves, ScanRecord};
 use std::time::Instant;
 
 /// Where a scan's lodometric pose came from.

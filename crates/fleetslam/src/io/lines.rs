@@ -1,8 +1,75 @@
-//! A log back as CARMEN lines (a bag replayed by a networked node goes over the
-//! wire, and into the node's logs, in the same text form as a CARMEN log).
+//! CARMEN lines written: one record each (`odom_line`, `robotlaser_line`,
+//! `robotseen_line`, as the reader in `io/carmen.rs` accepts them; the simulator
+//! writes its logs with them), and a whole log back as lines (a bag replayed by a
+//! networked node goes over the wire, and into the node's logs, in the same text form
+//! as a CARMEN log).
 
+use crate::geometry::Pose2;
 use crate::io::carmen::{CarmenLog, ParseError, ScanOdometry};
-use crate::sim::output::{odom_line, robotlaser_line, robotseen_line, BeamGeometry};
+use std::fmt::Write as _;
+
+/// `ODOM x y theta tv rv accel ipc_timestamp host logger_timestamp`.
+pub fn odom_line(out: &mut String, odom: &Pose2, tv_mps: f64, rv_rps: f64, stamp_secs: f64, host: &str) {
+    let _ = writeln!(
+        out,
+        "ODOM {:.6} {:.6} {:.6} {:.6} {:.6} 0.000000 {stamp_secs:.6} {host} {stamp_secs:.6}",
+        odom.x, odom.y, odom.theta, tv_mps, rv_rps
+    );
+}
+
+/// The geometry of the laser's beams, as ROBOTLASER writes it.
+#[derive(Clone, Copy, Debug)]
+pub struct BeamGeometry {
+    pub start_angle_rad: f64,
+    pub field_of_view_rad: f64,
+    pub resolution_rad: f64,
+    pub max_range_m: f64,
+}
+
+/// `ROBOTLASER1 laser_type start_angle field_of_view angular_resolution maximum_range
+/// accuracy remission_mode num_readings ranges.. num_remissions(0) laser_pose(3)
+/// robot_pose(3) laser_tv laser_rv forward_safety_dist side_safety_dist turn_axis
+/// ipc_timestamp host logger_timestamp`, both poses in the odometry frame.
+#[allow(clippy::too_many_arguments)]
+pub fn robotlaser_line(
+    out: &mut String,
+    geometry: &BeamGeometry,
+    ranges_m: &[f64],
+    odom_from_laser: &Pose2,
+    odom_from_robot: &Pose2,
+    tv_mps: f64,
+    rv_rps: f64,
+    stamp_secs: f64,
+    host: &str,
+) {
+    let g = geometry;
+    let _ = write!(
+        out,
+        "ROBOTLASER1 0 {:.9} {:.9} {:.9} {:.3} 0.010 0 {}",
+        g.start_angle_rad,
+        g.field_of_view_rad,
+        g.resolution_rad,
+        g.max_range_m,
+        ranges_m.len()
+    );
+    for r in ranges_m {
+        let _ = write!(out, " {r:.3}");
+    }
+    let (l, p) = (odom_from_laser, odom_from_robot);
+    let _ = writeln!(
+        out,
+        " 0 {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {tv_mps:.6} {rv_rps:.6} 0.000 0.000 0.000 {stamp_secs:.6} {host} {stamp_secs:.6}",
+        l.x, l.y, l.theta, p.x, p.y, p.theta
+    );
+}
+
+/// `ROBOTSEEN observed x y theta ipc_timestamp host logger_timestamp`: the observed
+/// robot's centre in the observer's robot frame.
+pub fn robotseen_line(out: &mut String, observed: &str, observer_from_observed: &Pose2, stamp_secs: f64, host: &str) {
+    let p = observer_from_observed;
+    let _ = writeln!(out, "ROBOTSEEN {observed} {:.6} {:.6} {:.6} {stamp_secs:.6} {host} {stamp_secs:.6}", p.x, p.y, p.theta);
+}
+
 
 /// The log's ODOM records, one laser's scans (as ROBOTLASER lines with their
 /// odometry, the message's own or else as `how` says) and its ROBOTSEEN detections, one

@@ -1,6 +1,6 @@
 //! A laser scan prepared once for all particles: beam end points in the robot frame.
 
-use crate::config::SensorConfig;
+use crate::config::{SensorConfig, TeamConfig};
 use crate::geometry::Pose2;
 
 /// End points in the robot frame, split by what the models do with them.
@@ -75,4 +75,27 @@ impl PreparedScan {
             reach_m: self.reach_m,
         }
     }
+}
+
+/// A robot's radius when the data does not say (team.toml `robot_radius_m`).
+pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.2;
+
+/// The discs (x, y, radius; robot frame) that a robot's recent detections of other
+/// robots mask out of its scan at `stamp`: each seen robot's radius plus the margin,
+/// growing by `robot_speed_mps` with the detection's age, for detections up to
+/// `detection_mask_s` old.
+pub fn detection_discs<'a>(
+    seen: impl IntoIterator<Item = &'a (f64, Pose2)>,
+    stamp: f64,
+    team: &TeamConfig,
+    robot_radius_m: f64,
+) -> Vec<(f64, f64, f64)> {
+    if team.detection_mask_s <= 0.0 {
+        return Vec::new();
+    }
+    let radius = robot_radius_m + team.teammate_margin_m;
+    seen.into_iter()
+        .filter(|&&(t, _)| t <= stamp && t >= stamp - team.detection_mask_s)
+        .map(|&(t, p)| (p.x, p.y, radius + team.robot_speed_mps * (stamp - t)))
+        .collect()
 }

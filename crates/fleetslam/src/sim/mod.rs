@@ -26,7 +26,7 @@ pub use world::{World, WorldError};
 use crate::filter::rng::stream;
 use crate::geometry::Pose2;
 use nav::{default_starts, Knowledge, NavGrid, Planner};
-use output::BeamGeometry;
+use crate::io::lines::{self, BeamGeometry};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use robot::{dist, Agent, Context, OdometryErrors, Task, Team};
@@ -332,7 +332,7 @@ impl Simulation {
         let host = &self.config.sim.host;
         if k.checked_rem(self.odometry_every) == Some(0) {
             for (a, log) in self.agents.iter().zip(&mut self.logs) {
-                output::odom_line(log, &a.odom, a.odom_speed_mps, a.odom_turn_rps, stamp, host);
+                lines::odom_line(log, &a.odom, a.odom_speed_mps, a.odom_turn_rps, stamp, host);
             }
         }
         if k.checked_rem(self.laser_every) == Some(0) {
@@ -456,7 +456,7 @@ impl Simulation {
             };
         }
         let odom_from_laser = a.odom * self.robot_from_laser;
-        output::robotlaser_line(
+        lines::robotlaser_line(
             &mut self.logs[i],
             &self.geometry,
             &self.ranges,
@@ -492,7 +492,7 @@ impl Simulation {
             let mut n3 = || -> f64 { rng.sample(StandardNormal) };
             let seen = Pose2::new(rel.x + c.sigma_xy_m * n3(), rel.y + c.sigma_xy_m * n3(), rel.theta + c.sigma_theta_rad * n3());
             let name = self.agents[j].name.clone();
-            output::robotseen_line(&mut self.logs[i], &name, &seen, stamp, &self.config.sim.host);
+            lines::robotseen_line(&mut self.logs[i], &name, &seen, stamp, &self.config.sim.host);
             self.encounters.push(Encounter { stamp_secs: stamp, observer: i, observed: j });
         }
     }

@@ -20,7 +20,7 @@ use crate::geometry::Pose2;
 use crate::grid::TiledGrid;
 use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
 use crate::models::{integrate_scan, PreparedScan};
-use crate::slam::ScanRecord;
+use crate::input::ScanRecord;
 
 use super::InstancePath;
 

@@ -27,13 +27,14 @@
 
 use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig, TeamConfig, TeamMode};
 use crate::filter::particles::{mask_near, Teammates};
+use crate::models::scan::detection_discs;
 use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
-use crate::slam::{chain_by_motion, odometry_moves, records_of, scan_records, ScanRecord, SlamError};
+use crate::input::{chain_by_motion, odometry_moves, records_of, scan_records, InputError, ScanRecord};
 use crate::frontend::{Lodometry, LodometryStats};
 use crate::loops::{LoopStats, Relation};
 use rand::Rng;
@@ -47,29 +48,6 @@ mod queue;
 pub use closing::{ClosedLoops, LoopJob};
 use closing::{prepare_taken, TakenScan};
 pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
-
-/// A robot's radius when the data does not say (team.toml `robot_radius_m`).
-pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.2;
-
-/// The discs (x, y, radius; robot frame) that a robot's recent detections of other
-/// robots mask out of its scan at `stamp`: each seen robot's radius plus the margin,
-/// growing by `robot_speed_mps` with the detection's age, for detections up to
-/// `detection_mask_s` old.
-pub fn detection_discs<'a>(
-    seen: impl IntoIterator<Item = &'a (f64, Pose2)>,
-    stamp: f64,
-    team: &TeamConfig,
-    robot_radius_m: f64,
-) -> Vec<(f64, f64, f64)> {
-    if team.detection_mask_s <= 0.0 {
-        return Vec::new();
-    }
-    let radius = robot_radius_m + team.teammate_margin_m;
-    seen.into_iter()
-        .filter(|&&(t, _)| t <= stamp && t >= stamp - team.detection_mask_s)
-        .map(|&(t, p)| (p.x, p.y, radius + team.robot_speed_mps * (stamp - t)))
-        .collect()
-}
 
 /// (scan index, pose) along one instance's path, in the order it was driven.
 pub type InstancePath = Vec<(u32, Pose2)>;
@@ -100,7 +78,7 @@ pub struct TeamRobotData {
 impl TeamRobotData {
     /// A robot's data from its log: one laser's scans with their odometry, and the
     /// log's ROBOTSEEN lines.
-    pub fn from_log(name: &str, log: &CarmenLog, input: &InputConfig) -> Result<Self, SlamError> {
+    pub fn from_log(name: &str, log: &CarmenLog, input: &InputConfig) -> Result<Self, InputError> {
         Ok(TeamRobotData {
             name: name.to_string(),
             source: log.source.clone(),

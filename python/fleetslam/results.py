@@ -1,0 +1,99 @@
+"""What `fleetslam map`, `fleetslam team` and `fleetslam node` write alike, written
+once: the config used, the map, the trajectories, the encounters, run.json, and the
+measures run.json shares (timings, peak RSS)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import resource
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from fleetslam.io import write_map, write_tum
+
+#: encounters.csv's columns.
+ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome"]
+
+
+def log_odds_to_probability(log_odds: np.ndarray) -> np.ndarray:
+    """Occupancy probabilities; cells never observed (log-odds exactly 0) are NaN."""
+    prob = 1.0 / (1.0 + np.exp(-log_odds.astype(np.float64)))
+    prob[log_odds == 0.0] = np.nan
+    return prob
+
+
+def write_config(outdir: Path, config_toml: str) -> None:
+    """OUTDIR/config.toml: the complete config a run uses (written before it starts)."""
+    (outdir / "config.toml").write_text(config_toml, encoding="utf-8")
+
+
+def write_mapper_map(outdir: Path, mapper) -> Tuple[np.ndarray, float, Tuple[float, float]]:
+    """OUTDIR/map.pgm and map.yaml of a mapper's map (`Mapper` or `TeamMapper`);
+    returns (probabilities, resolution, origin) for the pictures and bags."""
+    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
+    prob = log_odds_to_probability(log_odds)
+    write_map(outdir / "map", prob, resolution_m, origin_xy)
+    return prob, resolution_m, origin_xy
+
+
+def write_team_trajectories(outdir: Path, mapper, reports: Sequence[Dict[str, Any]]) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+    """OUTDIR/trajectories/<robot>.tum for every joined robot (any other .tum there is
+    removed); returns name -> (stamps, poses) of the joined robots."""
+    traj_dir = outdir / "trajectories"
+    traj_dir.mkdir(parents=True, exist_ok=True)
+    for old in traj_dir.glob("*.tum"):
+        old.unlink()
+    out = {}
+    for r, report in enumerate(reports):
+        if not report["joined"]:
+            continue
+        stamps, poses = mapper.trajectory(r)
+        if len(stamps):
+            write_tum(traj_dir / f"{report['name']}.tum", stamps, poses)
+        out[report["name"]] = (stamps, poses)
+    return out
+
+
+def write_encounters(path: Path, encounters: List[Dict[str, Any]]) -> None:
+    """encounters.csv: every detection, what became of it, and which instance met it."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(ENCOUNTER_FIELDS)
+        for e in encounters:
+            w.writerow([f"{e['stamp']:.6f}", e["observer"], e["observed"], f"{e['x']:.4f}", f"{e['y']:.4f}",
+                        f"{e['theta']:.4f}", e["instance"], e["outcome"]])
+
+
+def write_run_json(path: Path, summary: Dict[str, Any]) -> None:
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+
+
+def run_timings(t_start: float, t_read: float, t_mapped: float, t_written: float, cpu_start: float,
+                data_secs: float, update_secs: np.ndarray) -> Dict[str, Any]:
+    """run.json's timings of a run: its phases (perf_counter marks), CPU time, the data's
+    duration and real-time factor, and the filter's time per update (ms)."""
+    mapping_secs = t_mapped - t_read
+    n = len(update_secs)
+    return {
+        "read_secs": t_read - t_start,
+        "mapping_secs": mapping_secs,
+        "write_secs": t_written - t_mapped,
+        "total_secs": t_written - t_start,
+        "cpu_secs": time.process_time() - cpu_start,
+        "data_secs": data_secs,
+        "real_time_factor": data_secs / mapping_secs if mapping_secs > 0 else None,
+        "updates": n,
+        "update_ms_mean": float(update_secs.mean() * 1e3) if n else None,
+        "update_ms_p99": float(np.percentile(update_secs, 99) * 1e3) if n else None,
+        "update_ms_max": float(update_secs.max() * 1e3) if n else None,
+    }
+
+
+def peak_rss_bytes() -> int:
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss if platform.system() == "Darwin" else rss * 1024
