@@ -293,6 +293,7 @@ def real(name: str):
     return bag, clf, relations
 
 
+@pytest.mark.dataset
 def test_intel_bag_with_its_config_gives_the_engine_the_logs_inputs():
     from fleetslam.config import load_config
 
@@ -315,6 +316,8 @@ def test_intel_bag_with_its_config_gives_the_engine_the_logs_inputs():
     assert not np.any((ranges >= 80.0) & (ranges < 81.8))
 
 
+@pytest.mark.dataset
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["intel", "fr079"])
 def test_real_bag_with_its_config_maps_like_the_log(name, tmp_path):
     # Intel: the engine's inputs are the log's (see above), and the filter's outputs

@@ -21,6 +21,8 @@ else:  # pragma: no cover
 
 from conftest import DATASETS
 
+pytestmark = pytest.mark.slow
+
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 TEAM_CASE = "team4-1h-100"
 

@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow
+
 
 def test_the_demo_maps_the_team_and_says_where(tmp_path: Path) -> None:
     out = tmp_path / "demo"

@@ -13,6 +13,8 @@ import pytest
 
 from test_team_cli import run_cli, write_team
 
+pytestmark = pytest.mark.slow
+
 HINT = 'pip install "fleetslam[viz]"'
 
 

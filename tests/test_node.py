@@ -19,6 +19,8 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh", reason="fleetslam node needs eclipse-zenoh (pip install eclipse-zenoh)")
 
+pytestmark = pytest.mark.network
+
 from fleetslam.net import free_loopback_ports, wire  # noqa: E402
 from fleetslam.net.store import RobotLog  # noqa: E402
 

@@ -23,9 +23,11 @@ from conftest import DATASETS
 
 LOGS = ["intel", "aces", "fr079", "mit-csail"]
 
-pytestmark = pytest.mark.skipif(
-    not DATASETS.is_dir(), reason=f"the shared datasets folder {DATASETS} is absent: real-log checks skipped"
-)
+pytestmark = [
+    pytest.mark.skipif(not DATASETS.is_dir(), reason=f"the shared datasets folder {DATASETS} is absent: real-log checks skipped"),
+    pytest.mark.dataset,
+    pytest.mark.slow,
+]
 
 
 RAW_ODOMETRY_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "raw-odometry.toml"

@@ -3,7 +3,6 @@
 import gzip
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ from fleetslam.evaluation import (
 from fleetslam.geometry import relative_poses
 from fleetslam.io import FormatError, write_tum
 
-DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
+from conftest import DATASETS
+
 
 
 def _trajectory(n=200, seed=0):
@@ -206,6 +206,7 @@ def _raw_odometry(clf_path):
     return np.array(stamps), np.array(poses)
 
 
+@pytest.mark.dataset
 def test_intel_raw_odometry_matches_published_value():
     if not (DATASETS / "intel.clf.gz").exists():
         pytest.skip(f"real datasets not found at {DATASETS} (need ../shared/datasets beside the checkout)")

@@ -23,6 +23,21 @@ def _png_size(path):
     return struct.unpack(">II", blob[16:24])
 
 
+def _pixels_of(png, color, tol=0.1):
+    """How many pixels of the PNG are within `tol` of `color` in every channel."""
+    import matplotlib.image as mpimg
+    from matplotlib.colors import to_rgb
+
+    flat = mpimg.imread(png)[:, :, :3].reshape(-1, 3)
+    return int((np.abs(flat - np.asarray(to_rgb(color) if isinstance(color, str) else color)).max(axis=1) < tol).sum())
+
+
+def _over_white(color, alpha):
+    from matplotlib.colors import to_rgb
+
+    return alpha * np.asarray(to_rgb(color)) + (1.0 - alpha) * np.ones(3)
+
+
 def _room(n=160):
     prob = np.full((n, n), np.nan)
     prob[20:140, 20:140] = 0.0
@@ -79,6 +94,11 @@ def test_encounter_diagram(tmp_path):
     png = plot_encounter_diagram(tmp_path / "enc.png", robots, encounters, title="encounters", dpi=80)
     width, height = _png_size(png)
     assert 500 <= width <= 1500 and 150 <= height <= 800
+    # The causal spans in the map, each robot's colour over white: robot0's whole
+    # span, robot1's after its join; robot2 never entered the map.
+    assert _pixels_of(png, _over_white(ROBOT_COLORS[0], 0.55), 0.03) > 500
+    assert _pixels_of(png, _over_white(ROBOT_COLORS[1], 0.55), 0.03) > 200
+    assert _pixels_of(png, _over_white(ROBOT_COLORS[2], 0.55), 0.03) < 20
 
 
 def test_encounter_diagram_refuses_an_unknown_robot(tmp_path):
@@ -97,6 +117,9 @@ def test_robot_maps_side_by_side(tmp_path):
     png = plot_robot_maps(tmp_path / "robots.png", maps, title="own maps", dpi=60)
     width, height = _png_size(png)
     assert width > height > 150 and width <= 2000
+    for color in ROBOT_COLORS[:3]:  # each panel's path in its robot's colour
+        assert _pixels_of(png, color, 0.25) > 50, color
+    assert _pixels_of(png, (0.0, 0.0, 0.0), 0.2) > 300, "the walls"
 
 
 def test_map_vs_truth(tmp_path):
@@ -107,3 +130,9 @@ def test_map_vs_truth(tmp_path):
                             {"robot0": _circle(4, 4, 2)}, dpi=80)
     width, height = _png_size(png)
     assert 250 <= width <= 2000 and 250 <= height <= 2000
+    from fleetslam.viz.team import ESTIMATE_WALL_COLOR, TRUE_WALL_GREY
+
+    # One estimated wall (3 x 120 cells) in colour, the other true walls in grey, the path.
+    assert _pixels_of(png, ESTIMATE_WALL_COLOR) > 200
+    assert _pixels_of(png, (TRUE_WALL_GREY,) * 3, 0.05) > 3 * _pixels_of(png, ESTIMATE_WALL_COLOR)
+    assert _pixels_of(png, ROBOT_COLORS[0]) > 30

@@ -1,14 +1,16 @@
-// pyo3 0.22 macros test a `gil-refs` feature this crate does not declare.
+// pyo3 0.22 macros test a `gil-refs` feature this crate does not declare, and their
+// #[pymethods] expansion converts each PyErr into itself (clippy's useless_conversion).
 #![allow(unexpected_cfgs)]
+#![allow(clippy::useless_conversion)]
 
 //! Python bindings: type conversion and errors to exceptions, nothing else.
 //! Long work runs with the GIL released.
 
 use fleetslam::config::Config;
-use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog, ScanOdometry};
 use fleetslam::input::InputError;
-use fleetslam::slam::{SingleRobotMapper, SlamError};
 use fleetslam::io::arrays::LogArrays;
+use fleetslam::io::carmen::{read_carmen as read_carmen_log, CarmenLog, ScanOdometry};
+use fleetslam::slam::{SingleRobotMapper, SlamError};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
@@ -17,15 +19,25 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-mod team;
 mod sim;
+mod team;
 
 // Rust's allocations in this module only (see Cargo.toml); Python keeps its own.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-create_exception!(_native, LogFormatError, PyValueError, "A log file that cannot be read; the message names the file, line and field.");
-create_exception!(_native, ConfigError, PyValueError, "A config that cannot be used; the message names the file, section and field.");
+create_exception!(
+    _native,
+    LogFormatError,
+    PyValueError,
+    "A log file that cannot be read; the message names the file, line and field."
+);
+create_exception!(
+    _native,
+    ConfigError,
+    PyValueError,
+    "A config that cannot be used; the message names the file, section and field."
+);
 create_exception!(
     _native,
     InternalError,
@@ -161,7 +173,13 @@ impl PyCarmenLog {
         self.inner
             .detections
             .iter()
-            .map(|d| (d.stamp_secs, d.observed.clone(), (d.observed_in_observer.x, d.observed_in_observer.y, d.observed_in_observer.theta)))
+            .map(|d| {
+                (
+                    d.stamp_secs,
+                    d.observed.clone(),
+                    (d.observed_in_observer.x, d.observed_in_observer.y, d.observed_in_observer.theta),
+                )
+            })
             .collect()
     }
 }
@@ -178,7 +196,8 @@ fn records_dict<'py>(py: Python<'py>, records: &[fleetslam::input::ScanRecord]) 
     d.set_item("angle_increment", PyArray1::from_vec_bound(py, column(|r| r.scan.angle_increment_rad)))?;
     d.set_item("max_range", PyArray1::from_vec_bound(py, column(|r| r.scan.max_range_m)))?;
     d.set_item("robot_from_laser", poses_array(py, &records.iter().map(|r| r.scan.robot_from_laser).collect::<Vec<_>>()))?;
-    let ranges: Vec<Bound<'py, PyArray1<f32>>> = records.iter().map(|r| PyArray1::from_slice_bound(py, &r.scan.ranges_m)).collect();
+    let ranges: Vec<Bound<'py, PyArray1<f32>>> =
+        records.iter().map(|r| PyArray1::from_slice_bound(py, &r.scan.ranges_m)).collect();
     d.set_item("ranges", ranges)?;
     Ok(d)
 }
@@ -224,19 +243,18 @@ pub(crate) fn grid_memory_dict<'py>(py: Python<'py>, m: &fleetslam::grid::GridMe
 #[pyfunction]
 #[pyo3(signature = (text, source = "piece", first_line = 1))]
 fn parse_carmen_piece(text: &str, source: &str, first_line: usize) -> PyResult<PyCarmenLog> {
-    let log = fleetslam::io::carmen::parse_carmen_piece(text, source, first_line).map_err(|e| LogFormatError::new_err(e.to_string()))?;
+    let log = fleetslam::io::carmen::parse_carmen_piece(text, source, first_line)
+        .map_err(|e| LogFormatError::new_err(e.to_string()))?;
     Ok(PyCarmenLog { inner: Arc::new(log) })
 }
 
 /// Reads a CARMEN log (.clf, .log, or their .gz forms).
 #[pyfunction]
 fn read_carmen(py: Python<'_>, path: PathBuf) -> PyResult<PyCarmenLog> {
-    let log = py
-        .allow_threads(|| read_carmen_log(&path))
-        .map_err(|e| match e {
-            fleetslam::io::carmen::ParseError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
-            e => LogFormatError::new_err(e.to_string()),
-        })?;
+    let log = py.allow_threads(|| read_carmen_log(&path)).map_err(|e| match e {
+        fleetslam::io::carmen::ParseError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
+        e => LogFormatError::new_err(e.to_string()),
+    })?;
     Ok(PyCarmenLog { inner: Arc::new(log) })
 }
 

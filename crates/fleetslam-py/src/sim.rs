@@ -159,11 +159,7 @@ impl PySimulation {
     /// Every ROBOTSEEN written: (stamp, observer, observed).
     fn encounters(&self) -> Vec<(f64, String, String)> {
         let names = self.inner.names();
-        self.inner
-            .encounters()
-            .iter()
-            .map(|e| (e.stamp_secs, names[e.observer].clone(), names[e.observed].clone()))
-            .collect()
+        self.inner.encounters().iter().map(|e| (e.stamp_secs, names[e.observer].clone(), names[e.observed].clone())).collect()
     }
 
     /// Per robot: distance driven (m), steps blocked.

@@ -11,6 +11,11 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::collections::BTreeMap;
 
+/// A robot's causal and acausal paths (or poses), each (K, 3).
+type PathPair<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+/// Stamps (N,) and poses (N, 3).
+type StampedPoses<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+
 create_exception!(_native, TeamDataError, PyValueError, "A team dataset that cannot be mapped; the message says why.");
 
 fn team_err(e: TeamError) -> PyErr {
@@ -142,7 +147,8 @@ impl PyTeamMapper {
     /// Keeps a loop job that has run: the trajectories, transforms and map are then its
     /// closed paths', carried on to the updates made since.
     fn apply_loops(&mut self, job: &mut PyLoopJob) -> PyResult<()> {
-        let closed = job.closed.take().ok_or_else(|| PyValueError::new_err("this loop job has not run, or was applied already"))?;
+        let closed =
+            job.closed.take().ok_or_else(|| PyValueError::new_err("this loop job has not run, or was applied already"))?;
         self.inner.apply_loops(closed).map_err(PyValueError::new_err)
     }
 
@@ -177,7 +183,7 @@ impl PyTeamMapper {
     }
 
     /// Robot r's poses at every scan that entered the map: (stamps (N,), poses (N, 3)).
-    fn trajectory<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn trajectory<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<StampedPoses<'py>> {
         self.check(robot)?;
         let t = self.inner.trajectory(robot);
         let stamps: Vec<f64> = t.iter().map(|x| x.1).collect();
@@ -194,7 +200,7 @@ impl PyTeamMapper {
 
     /// Robot r's causal and acausal instance paths on the best particle, each (K, 3)
     /// in the order driven (the acausal one runs back in time).
-    fn instance_paths<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn instance_paths<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<PathPair<'py>> {
         self.check(robot)?;
         let (c, a) = self.inner.instance_paths(robot);
         let poses = |v: fleetslam::team::InstancePath| v.into_iter().map(|x| x.1).collect::<Vec<_>>();
@@ -203,7 +209,7 @@ impl PyTeamMapper {
 
     /// Every particle's current pose of robot r's causal and acausal instances, each
     /// (N, 3) ((0, 3) for an instance the robot does not have).
-    fn particle_poses<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn particle_poses<'py>(&self, py: Python<'py>, robot: usize) -> PyResult<PathPair<'py>> {
         self.check(robot)?;
         let (c, a) = self.inner.particle_poses(robot);
         Ok((poses_array(py, &c), poses_array(py, &a)))
@@ -291,7 +297,13 @@ impl PyTeamMapper {
     }
 }
 
-fn spec(origin: String, robot_radius_m: f64, sigma_xy_m: f64, sigma_theta_rad: f64, initial_poses: BTreeMap<String, (f64, f64, f64)>) -> TeamSpec {
+fn spec(
+    origin: String,
+    robot_radius_m: f64,
+    sigma_xy_m: f64,
+    sigma_theta_rad: f64,
+    initial_poses: BTreeMap<String, (f64, f64, f64)>,
+) -> TeamSpec {
     TeamSpec {
         origin,
         robot_radius_m,

@@ -79,7 +79,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(t) = trace.as_mut() {
             let d = outcome.predicted.between(&pose);
-            let (q, sc, edge) = outcome.match_result.map_or((f64::NAN, f64::NAN, false), |m| (m.quality, m.search_score, m.at_window_edge));
+            let (q, sc, edge) =
+                outcome.match_result.map_or((f64::NAN, f64::NAN, false), |m| (m.quality, m.search_score, m.at_window_edge));
             writeln!(
                 t,
                 "{} {:.3} {:?} {:.3} {:.3} {} {:.4} {:.4} {:.4} {:.3}",
@@ -128,11 +129,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         t_lodo
     );
     let per_scan = |s: f64| s / stats.scans.max(1) as f64 * 1e3;
-    println!(
-        "  of which matching {:.3} ms/scan, local map {:.3} ms/scan",
-        per_scan(stats.match_secs),
-        per_scan(stats.map_secs)
-    );
+    println!("  of which matching {:.3} ms/scan, local map {:.3} ms/scan", per_scan(stats.match_secs), per_scan(stats.map_secs));
     let mut slowest: Vec<(usize, f64)> = push_secs.iter().copied().enumerate().collect();
     slowest.sort_by(|a, b| b.1.total_cmp(&a.1));
     for &(i, s) in slowest.iter().take(5) {

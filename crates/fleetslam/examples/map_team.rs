@@ -25,7 +25,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let team: toml::Table = toml::from_str(&std::fs::read_to_string(dir.join("team.toml"))?)?;
     let detector = team.get("detector").and_then(|d| d.as_table());
-    let number = |t: Option<&toml::Table>, k: &str, default: f64| t.and_then(|t| t.get(k)).and_then(|v| v.as_float()).unwrap_or(default);
+    let number =
+        |t: Option<&toml::Table>, k: &str, default: f64| t.and_then(|t| t.get(k)).and_then(|v| v.as_float()).unwrap_or(default);
     let spec = TeamSpec {
         origin: team.get("origin").and_then(|v| v.as_str()).unwrap_or("robot0").to_string(),
         robot_radius_m: number(Some(&team), "robot_radius_m", 0.2),
@@ -34,7 +35,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         initial_poses: BTreeMap::new(),
     };
     let t0 = Instant::now();
-    let mut paths: Vec<_> = std::fs::read_dir(dir)?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "clf")).collect();
+    let mut paths: Vec<_> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "clf"))
+        .collect();
     paths.sort();
     let mut data = Vec::new();
     for p in &paths {
@@ -72,7 +76,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mapper.filter().stats.resamples
     );
     for r in mapper.reports() {
-        eprintln!("  {}: {} scans, {} kept, joined {:?}, updates {}", r.name, r.scans, r.kept, r.join.map(|j| j.stamp_secs), r.updates);
+        eprintln!(
+            "  {}: {} scans, {} kept, joined {:?}, updates {}",
+            r.name,
+            r.scans,
+            r.kept,
+            r.join.map(|j| j.stamp_secs),
+            r.updates
+        );
     }
     Ok(())
 }

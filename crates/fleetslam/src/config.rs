@@ -8,7 +8,7 @@ use crate::geometry::Pose2;
 use crate::io::carmen::{LaserScan, ScanOdometry};
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Default, Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub input: InputConfig,
@@ -21,23 +21,6 @@ pub struct Config {
     pub grid: GridConfig,
     pub filter: FilterConfig,
     pub team: TeamConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            input: InputConfig::default(),
-            lodometry: LodometryConfig::default(),
-            decimation: DecimationConfig::default(),
-            motion: MotionConfig::default(),
-            sensor: SensorConfig::default(),
-            refine: RefineConfig::default(),
-            loops: LoopsConfig::default(),
-            grid: GridConfig::default(),
-            filter: FilterConfig::default(),
-            team: TeamConfig::default(),
-        }
-    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -78,7 +61,11 @@ impl Config {
         let non_negative = |v: f64| v.is_finite() && v >= 0.0;
         let input = &self.input;
         if input.scan_angle_min_rad.is_some_and(|v| !(v.is_finite() && v.abs() <= 2.0 * std::f64::consts::PI)) {
-            return bad("input", "scan_angle_min_rad", "must be a finite angle in [-2 pi, 2 pi] radians (or absent: each scan's own)");
+            return bad(
+                "input",
+                "scan_angle_min_rad",
+                "must be a finite angle in [-2 pi, 2 pi] radians (or absent: each scan's own)",
+            );
         }
         if input.scan_angle_increment_rad.is_some_and(|v| !(v.is_finite() && v != 0.0 && v.abs() <= std::f64::consts::PI)) {
             return bad(
@@ -463,7 +450,15 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { enabled: false, linear_step_m: 0.02, angular_step_rad: 0.01, halvings: 1, max_evaluations: 20, prior_scale: 0.1, acausal: false }
+        RefineConfig {
+            enabled: false,
+            linear_step_m: 0.02,
+            angular_step_rad: 0.01,
+            halvings: 1,
+            max_evaluations: 20,
+            prior_scale: 0.1,
+            acausal: false,
+        }
     }
 }
 
@@ -678,7 +673,12 @@ mod tests {
         assert_eq!(c.input.scan_angle_increment_rad, Some(std::f64::consts::PI / 180.0));
         let back = Config::from_toml(&c.to_toml(), "back").expect("round trip");
         assert_eq!(back, c);
-        let mut scan = LaserScan { angle_min_rad: -1.0, angle_increment_rad: 0.5, robot_from_laser: Pose2::new(0.1, 0.2, 0.3), ..LaserScan::default() };
+        let mut scan = LaserScan {
+            angle_min_rad: -1.0,
+            angle_increment_rad: 0.5,
+            robot_from_laser: Pose2::new(0.1, 0.2, 0.3),
+            ..LaserScan::default()
+        };
         let untouched = scan.clone();
         Config::default().input.override_geometry(&mut scan);
         assert_eq!(scan, untouched);

@@ -26,8 +26,8 @@
 
 use crate::config::LoopsConfig;
 use crate::frontend::field::SurfaceField;
-use crate::frontend::matcher::{correlative_search, match_scan, normal_equations, SearchWindow};
 use crate::frontend::lodometry::every_nth;
+use crate::frontend::matcher::{correlative_search, match_scan, normal_equations, SearchWindow};
 use crate::frontend::LodometryConfig;
 use crate::geometry::{normalize_angle, Pose2};
 use rayon::prelude::*;
@@ -233,9 +233,8 @@ pub fn close_team_loops(
             .filter(|&(ka, kb)| {
                 let x = cross(ka, kb);
                 !linked[kb][x]
-                    && failed[kb][x].is_none_or(|(a, pa, pb)| {
-                        a != ka || moved(&pa, &current[keys[ka]]) || moved(&pb, &current[keys[kb]])
-                    })
+                    && failed[kb][x]
+                        .is_none_or(|(a, pa, pb)| a != ka || moved(&pa, &current[keys[ka]]) || moved(&pb, &current[keys[kb]]))
             })
             .collect();
         // (The encounters alone are worth one solve.)
@@ -244,8 +243,13 @@ pub fn close_team_loops(
         }
         let try_match = |&(ka, kb): &(usize, usize)| {
             let span = chain_span(&starts, chain_of[keys[ka]]);
-            match_node(path, &current, &travel, span, keys[ka], keys[kb], lodometry, config)
-                .map(|(z, info)| Edge { a: ka, b: kb, z, info, robust: true })
+            match_node(path, &current, &travel, span, keys[ka], keys[kb], lodometry, config).map(|(z, info)| Edge {
+                a: ka,
+                b: kb,
+                z,
+                info,
+                robust: true,
+            })
         };
         let matched: Vec<Option<Edge>> =
             if parallel { candidates.par_iter().map(try_match).collect() } else { candidates.iter().map(try_match).collect() };
@@ -429,8 +433,7 @@ fn match_node(
     config: &LoopsConfig,
 ) -> Option<(Pose2, Mat3)> {
     let predicted = poses[b];
-    let points: Vec<(f64, f64)> =
-        path[b].points_in_robot.iter().copied().filter(|p| p.0.hypot(p.1) <= MATCH_RANGE_M).collect();
+    let points: Vec<(f64, f64)> = path[b].points_in_robot.iter().copied().filter(|p| p.0.hypot(p.1) <= MATCH_RANGE_M).collect();
     if points.len() < lodometry.min_match_points {
         return None;
     }
@@ -739,8 +742,11 @@ fn inverse3(m: &Mat3) -> Option<Mat3> {
 mod tests_support {
     use super::*;
 
+    /// A wall from one end point to the other.
+    pub type Wall = ((f64, f64), (f64, f64));
+
     /// A ring corridor 2 m wide around a 16 × 8 m block.
-    pub fn walls() -> Vec<((f64, f64), (f64, f64))> {
+    pub fn walls() -> Vec<Wall> {
         let rect = |x0: f64, y0: f64, x1: f64, y1: f64| {
             vec![((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))]
         };
@@ -750,7 +756,7 @@ mod tests_support {
     }
 
     /// End points (robot frame) of 181 beams over 180° from `pose`.
-    pub fn scan(pose: &Pose2, walls: &[((f64, f64), (f64, f64))]) -> Vec<(f64, f64)> {
+    pub fn scan(pose: &Pose2, walls: &[Wall]) -> Vec<(f64, f64)> {
         (0..181)
             .filter_map(|k| {
                 let phi = -std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 180.0;

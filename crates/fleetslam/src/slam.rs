@@ -8,11 +8,11 @@
 use crate::config::{Config, ConfigError, MotionSource};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
 use crate::frontend::{select_points, Lodometry, LodometryStats};
-use crate::loops::{close_loops, LoopStats, PathScan};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::input::{chain_by_motion, odometry_moves, scan_records, InputError, ScanRecord};
 use crate::io::carmen::CarmenLog;
+use crate::loops::{close_loops, LoopStats, PathScan};
 use crate::models::scan::{detection_discs, DEFAULT_ROBOT_RADIUS_M};
 use crate::models::{integrate_scan, PreparedScan};
 use std::time::Instant;
@@ -125,7 +125,18 @@ impl SingleRobotMapper {
         if end > start {
             self.closed = None;
         }
-        let SingleRobotMapper { config, records, filter, lodometry, has_odometry, motion_poses, last_used, update_secs, seen, .. } = self;
+        let SingleRobotMapper {
+            config,
+            records,
+            filter,
+            lodometry,
+            has_odometry,
+            motion_poses,
+            last_used,
+            update_secs,
+            seen,
+            ..
+        } = self;
         let (config, records, seen, has_odometry) = (&*config, &*records, &*seen, *has_odometry);
         let mut taker = Taker { config, records, seen, filter, motion_poses, last_used, update_secs };
         match lodometry.take() {
@@ -351,7 +362,13 @@ mod tests {
                 let ranges: Vec<f32> = (0..181)
                     .map(|b| {
                         let a = -std::f64::consts::FRAC_PI_2 + b as f64 * std::f64::consts::PI / 180.0;
-                        let to_wall = if a.sin() > 0.0 { 1.0 / a.sin() } else if a.sin() < 0.0 { -1.5 / a.sin() } else { 9.0 };
+                        let to_wall = if a.sin() > 0.0 {
+                            1.0 / a.sin()
+                        } else if a.sin() < 0.0 {
+                            -1.5 / a.sin()
+                        } else {
+                            9.0
+                        };
                         let to_end = if a.cos() > 1e-6 { (6.0 - x) / a.cos() } else { 9.0 };
                         to_wall.min(to_end).min(9.0) as f32
                     })

@@ -158,13 +158,13 @@ fn ranges(max_len: usize) -> impl Strategy<Value = Vec<f32>> {
 fn line() -> impl Strategy<Value = Line> {
     prop_oneof![
         (num(), num()).prop_map(|(x, t)| Line::Odom { x, t }),
-        (any::<bool>(), ranges(40), num()).prop_map(|(rear, ranges, t)| Line::Flaser {
-            rear,
+        (any::<bool>(), ranges(40), num()).prop_map(|(rear, ranges, t)| Line::Flaser { rear, ranges, t }),
+        (1u8..=4, ranges(40), 0usize..5, num()).prop_map(|(id, ranges, remissions, t)| Line::RobotLaser {
+            id,
             ranges,
+            remissions,
             t
         }),
-        (1u8..=4, ranges(40), 0usize..5, num())
-            .prop_map(|(id, ranges, remissions, t)| Line::RobotLaser { id, ranges, remissions, t }),
         (1u8..=4, ranges(40), num()).prop_map(|(id, ranges, t)| Line::RawLaser { id, ranges, t }),
         Just(Line::Param),
         Just(Line::Seen),
@@ -194,11 +194,9 @@ fn render(line: &Line) -> String {
             join(ranges),
             vec!["7"; *remissions].join(" ")
         ),
-        Line::RawLaser { id, ranges, t } => format!(
-            "RAWLASER{id} 0 -1.570796 3.141593 0.017453 81.9 0.01 0 {} {} 0 {t} nohost {t}",
-            ranges.len(),
-            join(ranges)
-        ),
+        Line::RawLaser { id, ranges, t } => {
+            format!("RAWLASER{id} 0 -1.570796 3.141593 0.017453 81.9 0.01 0 {} {} 0 {t} nohost {t}", ranges.len(), join(ranges))
+        }
         Line::Param => "PARAM robot_front_laser_max 50.0 nohost 0".to_string(),
         Line::Seen => "ROBOTSEEN b 1.0 2.0 0.3 5.0 nohost 5.0".to_string(),
         Line::Comment => "# a comment 1 2 3".to_string(),
@@ -223,12 +221,7 @@ fn carmen_fuzz_valid_logs_parse_exactly() {
             let bytes = render_log(&lines);
             let scans: Vec<&Line> = lines
                 .iter()
-                .filter(|l| {
-                    matches!(
-                        l,
-                        Line::Flaser { .. } | Line::RobotLaser { .. } | Line::RawLaser { .. }
-                    )
-                })
+                .filter(|l| matches!(l, Line::Flaser { .. } | Line::RobotLaser { .. } | Line::RawLaser { .. }))
                 .collect();
             let parsed = parse_carmen(bytes.as_slice(), "valid.clf");
             if scans.is_empty() {
@@ -243,19 +236,15 @@ fn carmen_fuzz_valid_logs_parse_exactly() {
             for (scan, line) in log.scans.iter().zip(&scans) {
                 let (id, ranges, t) = match line {
                     Line::Flaser { rear, ranges, t } => (if *rear { 2 } else { 1 }, ranges, t),
-                    Line::RobotLaser { id, ranges, t, .. } | Line::RawLaser { id, ranges, t } => {
-                        (*id, ranges, t)
-                    }
+                    Line::RobotLaser { id, ranges, t, .. } | Line::RawLaser { id, ranges, t } => (*id, ranges, t),
                     _ => unreachable!(),
                 };
                 prop_assert_eq!(scan.laser_id, id);
                 prop_assert_eq!(&scan.ranges_m, ranges);
                 prop_assert_eq!(scan.stamp_secs, *t);
             }
-            let odoms: Vec<f64> = lines
-                .iter()
-                .filter_map(|l| if let Line::Odom { x, .. } = l { Some(*x) } else { None })
-                .collect();
+            let odoms: Vec<f64> =
+                lines.iter().filter_map(|l| if let Line::Odom { x, .. } = l { Some(*x) } else { None }).collect();
             prop_assert_eq!(log.odometry.iter().map(|o| o.pose.x).collect::<Vec<_>>(), odoms);
             let unknown = lines.iter().filter(|l| matches!(l, Line::Unknown)).count();
             prop_assert_eq!(log.skipped.get("TRUEPOS").copied().unwrap_or(0), unknown);
@@ -316,13 +305,11 @@ const GARBAGE: &[&str] = &[
 fn mutation() -> impl Strategy<Value = Mutation> {
     prop_oneof![
         any::<Index>().prop_map(Mutation::Truncate),
-        (any::<Index>(), prop::sample::select(GARBAGE))
-            .prop_map(|(i, g)| Mutation::ReplaceToken(i, g)),
+        (any::<Index>(), prop::sample::select(GARBAGE)).prop_map(|(i, g)| Mutation::ReplaceToken(i, g)),
         (any::<Index>(), 1u8..=255).prop_map(|(i, x)| Mutation::FlipByte(i, x)),
         any::<Index>().prop_map(Mutation::DuplicateToken),
         any::<Index>().prop_map(Mutation::RemoveToken),
-        (any::<Index>(), prop::collection::vec(any::<u8>(), 1..6))
-            .prop_map(|(i, b)| Mutation::InsertBytes(i, b)),
+        (any::<Index>(), prop::collection::vec(any::<u8>(), 1..6)).prop_map(|(i, b)| Mutation::InsertBytes(i, b)),
         any::<Index>().prop_map(Mutation::DuplicateLine),
     ]
 }
@@ -386,8 +373,7 @@ fn apply(bytes: &mut Vec<u8>, m: &Mutation) {
                 .collect();
             if !starts.is_empty() {
                 let s = starts[i.index(starts.len())];
-                let e =
-                    bytes[s..].iter().position(|&b| b == b'\n').map_or(bytes.len(), |p| s + p + 1);
+                let e = bytes[s..].iter().position(|&b| b == b'\n').map_or(bytes.len(), |p| s + p + 1);
                 let copy = bytes[s..e].to_vec();
                 bytes.splice(s..s, copy);
             }

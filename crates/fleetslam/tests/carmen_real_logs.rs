@@ -37,14 +37,9 @@ fn common_checks(log: &CarmenLog, scans: usize, beams: &[usize]) {
     let xs: Vec<f64> = log.scans.iter().map(|s| s.robot_from_laser.x).collect();
     let (lo, hi) = xs.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &x| (lo.min(x), hi.max(x)));
     let max_abs_y = log.scans.iter().map(|s| s.robot_from_laser.y.abs()).fold(0.0, f64::max);
-    let max_abs_theta =
-        log.scans.iter().map(|s| s.robot_from_laser.theta.abs()).fold(0.0, f64::max);
-    let no_return = log
-        .scans
-        .iter()
-        .flat_map(|s| s.ranges_m.iter().map(move |&r| f64::from(r) >= s.max_range_m))
-        .filter(|&b| b)
-        .count();
+    let max_abs_theta = log.scans.iter().map(|s| s.robot_from_laser.theta.abs()).fold(0.0, f64::max);
+    let no_return =
+        log.scans.iter().flat_map(|s| s.ranges_m.iter().map(move |&r| f64::from(r) >= s.max_range_m)).filter(|&b| b).count();
     let readings: usize = log.scans.iter().map(|s| s.ranges_m.len()).sum();
     let backwards = log.scans.windows(2).filter(|w| w[1].stamp_secs < w[0].stamp_secs).count();
     eprintln!(
@@ -64,11 +59,7 @@ fn carmen_intel() {
     assert!(mean_mount_x(&log).abs() < 1e-3);
     assert!(log.odometry.len() > 20_000);
     // Intel writes "no return" as 81.83, not 81.91: the default cut must catch it.
-    let no_return = log
-        .scans
-        .iter()
-        .flat_map(|s| s.ranges_m.iter().filter(move |&&r| f64::from(r) >= s.max_range_m))
-        .count();
+    let no_return = log.scans.iter().flat_map(|s| s.ranges_m.iter().filter(move |&&r| f64::from(r) >= s.max_range_m)).count();
     assert!(no_return > 60_000, "{no_return}");
     // Its IPC stamps are not monotonic in file order (jitter of up to ~0.9 s).
     let backwards = log.odometry.windows(2).filter(|w| w[1].stamp_secs < w[0].stamp_secs).count();
@@ -107,8 +98,7 @@ fn carmen_fr_clinic() {
     common_checks(&log, 6917, &[180, 181]);
     assert!((mean_mount_x(&log) - 0.22).abs() < 2e-3, "{}", mean_mount_x(&log));
     assert!(log.scans.iter().all(|s| (s.robot_from_laser.x - 0.22).abs() < 0.01));
-    let mut starts: Vec<i64> =
-        log.scans.iter().map(|s| (s.angle_min_rad.to_degrees() * 100.0).round() as i64).collect();
+    let mut starts: Vec<i64> = log.scans.iter().map(|s| (s.angle_min_rad.to_degrees() * 100.0).round() as i64).collect();
     starts.sort_unstable();
     starts.dedup();
     eprintln!("  start angles (centidegrees): {starts:?}");

@@ -7,9 +7,9 @@ use fleetslam::frontend::{
     lodometry_for_records, match_scan, select_points, LocalMap, Lodometry, LodometryConfig, PoseSource, SearchWindow,
 };
 use fleetslam::geometry::normalize_angle;
+use fleetslam::input::ScanRecord;
 use fleetslam::io::carmen::LaserScan;
 use fleetslam::models::PreparedScan;
-use fleetslam::input::ScanRecord;
 use fleetslam::Pose2;
 use std::f64::consts::PI;
 
@@ -326,8 +326,8 @@ mod frontend {
         assert!(stats.keyscans_added > 3 * config.max_keyscans, "{} added", stats.keyscans_added);
         assert!(max_points <= config.max_keyscans * BEAMS, "{max_points} points");
         // The field covers at most field_half_size_m (+ margins) around the pose.
-        let side_cells = 2.0 * (config.field_half_size_m + config.field_margin_m + config.field_max_distance_m + 0.1)
-            / config.resolution_m;
+        let side_cells =
+            2.0 * (config.field_half_size_m + config.field_margin_m + config.field_max_distance_m + 0.1) / config.resolution_m;
         assert!((max_cells as f64) <= side_cells * side_cells, "{max_cells} cells");
         // Every kept scan is near the current pose (eviction happens at rebuilds, so
         // allow the travel between two rebuilds).

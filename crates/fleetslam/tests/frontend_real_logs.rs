@@ -7,8 +7,8 @@
 use fleetslam::config::SensorConfig;
 use fleetslam::frontend::{lodometry_for_records, LodometryConfig};
 use fleetslam::geometry::normalize_angle;
-use fleetslam::io::carmen::read_carmen;
 use fleetslam::input::ScanRecord;
+use fleetslam::io::carmen::read_carmen;
 use fleetslam::Pose2;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -71,11 +71,8 @@ fn check_log(name: &str, published_scan_matching_m: f64) {
     let relations = load_relations(&dir.join(format!("{name}.relations")));
     let scans = log.scans_of(1);
     let odometry = log.scan_odometry(&scans).unwrap();
-    let records: Vec<ScanRecord> = scans
-        .iter()
-        .zip(&odometry)
-        .map(|(s, &odom)| ScanRecord { stamp_secs: s.stamp_secs, odom, scan: (*s).clone() })
-        .collect();
+    let records: Vec<ScanRecord> =
+        scans.iter().zip(&odometry).map(|(s, &odom)| ScanRecord { stamp_secs: s.stamp_secs, odom, scan: (*s).clone() }).collect();
     let started = Instant::now();
     let (poses, stats) = lodometry_for_records(&records, &LodometryConfig::default(), &SensorConfig::default());
     let secs = started.elapsed().as_secs_f64();

@@ -7,8 +7,8 @@
 
 use fleetslam::config::{Config, TeamMode};
 use fleetslam::geometry::normalize_angle;
-use fleetslam::io::carmen::{LaserScan, RobotSeen};
 use fleetslam::input::ScanRecord;
+use fleetslam::io::carmen::{LaserScan, RobotSeen};
 use fleetslam::team::{InstanceKind, Outcome, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
 use std::collections::BTreeMap;
@@ -310,7 +310,13 @@ fn convoy(mask_s: f64) -> f64 {
             TeamRobotData { name: name.into(), source: format!("{name}.clf"), records, detections }
         })
         .collect();
-    let spec = TeamSpec { origin: "f".into(), robot_radius_m: 0.2, detector_sigma_xy_m: 0.02, detector_sigma_theta_rad: 0.01, initial_poses: BTreeMap::new() };
+    let spec = TeamSpec {
+        origin: "f".into(),
+        robot_radius_m: 0.2,
+        detector_sigma_xy_m: 0.02,
+        detector_sigma_theta_rad: 0.01,
+        initial_poses: BTreeMap::new(),
+    };
     let mut config = Config::default();
     config.filter.particles = 10;
     config.team.detection_mask_s = mask_s;
@@ -430,7 +436,8 @@ fn incremental_mapper_equals_the_offline_one() {
         }
         // Encounters are numbered in push order; compare them by observer and time.
         let outcomes = |m: &TeamMapper| {
-            let mut v: Vec<_> = m.encounters().iter().map(|e| (e.observer, e.stamp_secs.to_bits(), e.outcome, e.instance)).collect();
+            let mut v: Vec<_> =
+                m.encounters().iter().map(|e| (e.observer, e.stamp_secs.to_bits(), e.outcome, e.instance)).collect();
             v.sort_by_key(|x| (x.0, x.1));
             v
         };
@@ -536,7 +543,11 @@ fn stamps_that_go_back_or_repeat_keep_each_robots_own_order() {
         }
         for (r, name) in ["a", "b", "c"].iter().enumerate() {
             let traj = mapper.trajectory(r);
-            assert_eq!(traj.iter().map(|x| x.0).collect::<Vec<_>>(), (0..n).collect::<Vec<_>>(), "{name}: every scan, in file order");
+            assert_eq!(
+                traj.iter().map(|x| x.0).collect::<Vec<_>>(),
+                (0..n).collect::<Vec<_>>(),
+                "{name}: every scan, in file order"
+            );
             // The bound of the tests above, plus what a stamp 0.35 s off at 0.5 m/s
             // puts into a join (c joins at a scan nearest in stamp, not in time).
             let worst = worst_error_by_index(&mapper, r, name);

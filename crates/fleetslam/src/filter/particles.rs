@@ -71,7 +71,11 @@ impl ParticleFilter {
     /// A filter of `config.filter.particles` particles with empty maps and no robot
     /// instances yet.
     pub fn new(config: &Config) -> Self {
-        let empty = Particle { instances: Vec::new(), map: TiledGrid::with_threshold(config.grid.resolution_m, config.grid.occupied_threshold_log_odds), log_weight: 0.0 };
+        let empty = Particle {
+            instances: Vec::new(),
+            map: TiledGrid::with_threshold(config.grid.resolution_m, config.grid.occupied_threshold_log_odds),
+            log_weight: 0.0,
+        };
         ParticleFilter {
             particles: vec![empty; config.filter.particles],
             motion: MotionModel::new(config.motion.clone()),
@@ -263,7 +267,13 @@ impl Teammates {
 
     /// The scan without the end points near a teammate, or None when no teammate is
     /// near enough to matter (the common case: no copy is made).
-    fn mask(&self, instances: &[RobotInstance], updated: usize, world_from_robot: &Pose2, scan: &PreparedScan) -> Option<PreparedScan> {
+    fn mask(
+        &self,
+        instances: &[RobotInstance],
+        updated: usize,
+        world_from_robot: &Pose2,
+        scan: &PreparedScan,
+    ) -> Option<PreparedScan> {
         let poses = self.instances.iter().filter(|&&j| j != updated).filter_map(|&j| instances.get(j)).map(|i| i.pose);
         mask_near(poses, self.radius_m, world_from_robot, scan)
     }
@@ -271,7 +281,12 @@ impl Teammates {
 
 /// The scan taken at `world_from_robot` without the end points within `radius_m` of
 /// any of `others` (world poses), or None when none is within reach (no copy made).
-pub fn mask_near(others: impl Iterator<Item = Pose2>, radius_m: f64, world_from_robot: &Pose2, scan: &PreparedScan) -> Option<PreparedScan> {
+pub fn mask_near(
+    others: impl Iterator<Item = Pose2>,
+    radius_m: f64,
+    world_from_robot: &Pose2,
+    scan: &PreparedScan,
+) -> Option<PreparedScan> {
     let robot_from_world = world_from_robot.inverse().transform();
     let discs: Vec<(f64, f64, f64)> = others
         .map(|other| robot_from_world.apply(other.x, other.y))
@@ -313,7 +328,14 @@ mod tests {
                 (1.0 / s).min(8.0) as f32
             })
             .collect();
-        PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, std::f64::consts::PI / 180.0, 81.9, &Pose2::IDENTITY, &cfg.sensor)
+        PreparedScan::new(
+            &ranges,
+            -std::f64::consts::FRAC_PI_2,
+            std::f64::consts::PI / 180.0,
+            81.9,
+            &Pose2::IDENTITY,
+            &cfg.sensor,
+        )
     }
 
     /// Every particle's pose, weight, path and map after 30 updates, as text.
@@ -332,7 +354,15 @@ mod tests {
         assert!(f.stats.resamples > 0, "the run must resample to test it");
         f.particles
             .iter()
-            .map(|p| format!("{:?} {} {:?} {:?}", p.instances[0].pose, p.log_weight, PathNode::path(&p.instances[0].path), p.map.to_dense()))
+            .map(|p| {
+                format!(
+                    "{:?} {} {:?} {:?}",
+                    p.instances[0].pose,
+                    p.log_weight,
+                    PathNode::path(&p.instances[0].path),
+                    p.map.to_dense()
+                )
+            })
             .collect()
     }
 

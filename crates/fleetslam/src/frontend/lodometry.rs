@@ -27,8 +27,8 @@ use super::local_map::LocalMap;
 use super::matcher::{match_scan, MatchResult, SearchWindow};
 use crate::config::SensorConfig;
 use crate::geometry::{normalize_angle, Pose2};
-use crate::models::scan::PreparedScan;
 use crate::input::{odometry_moves, ScanRecord};
+use crate::models::scan::PreparedScan;
 use std::time::Instant;
 
 /// Where a scan's lodometric pose came from.
@@ -302,8 +302,10 @@ impl Lodometry {
         // With odometry's prediction, the headings near it first (`first_window_rad`;
         // 0: the whole window at once).
         let first_rad = self.config.first_window_rad;
-        let first_window =
-            SearchWindow { angular_rad: if first_rad > 0.0 { first_rad.min(window.angular_rad) } else { window.angular_rad }, ..window };
+        let first_window = SearchWindow {
+            angular_rad: if first_rad > 0.0 { first_rad.min(window.angular_rad) } else { window.angular_rad },
+            ..window
+        };
         let (predicted, window, first_window) = match (odom, previous.anchor) {
             // A repeated odometry pose may mean the robot stands still, or that the
             // stream froze while it moves: predict constant velocity (which is
@@ -319,10 +321,8 @@ impl Lodometry {
             _ => {
                 self.stats.no_odometry_predictions += 1;
                 let increment = if gap { Pose2::IDENTITY } else { constant_velocity(previous, dt) };
-                let wide = SearchWindow {
-                    linear_m: self.config.no_odometry_window_m,
-                    angular_rad: self.config.no_odometry_window_rad,
-                };
+                let wide =
+                    SearchWindow { linear_m: self.config.no_odometry_window_m, angular_rad: self.config.no_odometry_window_rad };
                 (previous.world_from_robot * increment, wide, wide)
             }
         };

@@ -50,8 +50,7 @@ pub fn match_scan(
     window: SearchWindow,
     config: &LodometryConfig,
 ) -> MatchResult {
-    let (searched, search_score, at_window_edge) =
-        correlative_search(field, search_points_in_robot, predicted, window, config);
+    let (searched, search_score, at_window_edge) = correlative_search(field, search_points_in_robot, predicted, window, config);
     let refined = refine(field, points_in_robot, &searched, predicted, config);
     let (quality_refined, _) = inlier_fraction(field, points_in_robot, &refined, config.inlier_distance_m);
     // Gauss-Newton can, rarely, slide off along a degenerate direction: keep the

@@ -37,11 +37,7 @@ impl Pose2 {
     /// `a.compose(b)` is `a * b`: b expressed in a's parent frame.
     pub fn compose(&self, other: &Pose2) -> Pose2 {
         let (s, c) = self.theta.sin_cos();
-        Pose2::new(
-            self.x + c * other.x - s * other.y,
-            self.y + s * other.x + c * other.y,
-            self.theta + other.theta,
-        )
+        Pose2::new(self.x + c * other.x - s * other.y, self.y + s * other.x + c * other.y, self.theta + other.theta)
     }
 
     pub fn inverse(&self) -> Pose2 {
@@ -115,9 +111,7 @@ mod tests {
     }
 
     fn close(a: &Pose2, b: &Pose2) -> bool {
-        (a.x - b.x).abs() < 1e-9
-            && (a.y - b.y).abs() < 1e-9
-            && normalize_angle(a.theta - b.theta).abs() < 1e-9
+        (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9 && normalize_angle(a.theta - b.theta).abs() < 1e-9
     }
 
     proptest! {

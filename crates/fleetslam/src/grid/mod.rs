@@ -528,7 +528,13 @@ mod tests {
         for y in -45..45 {
             for x in -45..45 {
                 let l = g.get((x, y));
-                let want = if l == 0.0 { CellState::Unknown } else if l > 0.5 { CellState::Occupied } else { CellState::Free };
+                let want = if l == 0.0 {
+                    CellState::Unknown
+                } else if l > 0.5 {
+                    CellState::Occupied
+                } else {
+                    CellState::Free
+                };
                 assert_eq!(g.state((x, y)), want, "cell ({x}, {y}) at {l}");
                 seen[want as usize] += 1;
             }
@@ -567,7 +573,8 @@ mod tests {
         let before = original.to_dense();
         let mut b = a.clone();
         // Runs inside one tile, jumps between tiles, a cell twice, one outside.
-        let cells: Vec<Cell> = (0..120).map(|i| ((i * 3 % 40) - 20, (i / 7) - 8)).chain([(1, 1), (1, 1), (-44, 30), (500, 500)]).collect();
+        let cells: Vec<Cell> =
+            (0..120).map(|i| ((i * 3 % 40) - 20, (i / 7) - 8)).chain([(1, 1), (1, 1), (-44, 30), (500, 500)]).collect();
         a.ensure_covers((-45, -35), (45, 35));
         b.ensure_covers((-45, -35), (45, 35));
         a.add_points(cells.iter().copied(), 0.85, 2.0);

@@ -136,14 +136,7 @@ impl CarmenLog {
             detections.push(RobotSeen { stamp_secs, line: i + 1, observed: name, observed_in_observer: *pose });
         }
         let line_count = scans.len() + odometry.len() + detections.len();
-        Ok(CarmenLog {
-            source: source.to_string(),
-            scans,
-            odometry,
-            detections,
-            line_count,
-            ..CarmenLog::default()
-        })
+        Ok(CarmenLog { source: source.to_string(), scans, odometry, detections, line_count, ..CarmenLog::default() })
     }
 }
 
@@ -157,7 +150,11 @@ fn record_lines(a: &LogArrays) -> Result<(Vec<usize>, Vec<usize>), String> {
         order.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
         let (mut scan_lines, mut odom_lines) = (vec![0; n], vec![0; m]);
         for (k, &(_, kind, i)) in order.iter().enumerate() {
-            if kind == 0 { odom_lines[i] = k + 1 } else { scan_lines[i] = k + 1 }
+            if kind == 0 {
+                odom_lines[i] = k + 1
+            } else {
+                scan_lines[i] = k + 1
+            }
         }
         return Ok((scan_lines, odom_lines));
     }

@@ -195,16 +195,10 @@ fn parse_lines<R: BufRead>(mut reader: R, source: &str, first_line: usize, need_
         buf.clear();
         // `take` caps the bytes one line may pull in: a newline-free stream cannot
         // grow the buffer without bound.
-        let read = (&mut reader)
-            .take(MAX_LINE_BYTES as u64 + 1)
-            .read_until(b'\n', &mut buf)
-            .map_err(|e| ParseError::Io {
-                path: source.to_string(),
-                source: io::Error::new(
-                    e.kind(),
-                    format!("reading line {}: {e}", parser.log.line_count + 1),
-                ),
-            })?;
+        let read = (&mut reader).take(MAX_LINE_BYTES as u64 + 1).read_until(b'\n', &mut buf).map_err(|e| ParseError::Io {
+            path: source.to_string(),
+            source: io::Error::new(e.kind(), format!("reading line {}: {e}", parser.log.line_count + 1)),
+        })?;
         if read == 0 {
             break;
         }
@@ -283,16 +277,14 @@ impl CarmenLog {
             .iter()
             .map(|scan| match scan.odom {
                 Some(pose) => Ok(pose),
-                None => odometry_of(scan).ok_or_else(|| {
-                    ParseError::Empty {
-                        path: self.source.clone(),
-                        message: format!(
-                            "the scan at line {} (laser {}, t = {} s) has no odometry: its \
+                None => odometry_of(scan).ok_or_else(|| ParseError::Empty {
+                    path: self.source.clone(),
+                    message: format!(
+                        "the scan at line {} (laser {}, t = {} s) has no odometry: its \
                              message carries no robot pose and the file has no ODOM records \
                              to take it from",
-                            scan.line, scan.laser_id, scan.stamp_secs
-                        ),
-                    }
+                        scan.line, scan.laser_id, scan.stamp_secs
+                    ),
                 }),
             })
             .collect()
@@ -339,17 +331,8 @@ struct LogParser {
 }
 
 /// The field names after the readings of FLASER / RLASER.
-const FLASER_TRAILER: [&str; 9] = [
-    "x",
-    "y",
-    "theta",
-    "odom_x",
-    "odom_y",
-    "odom_theta",
-    "ipc_timestamp",
-    "ipc_hostname",
-    "logger_timestamp",
-];
+const FLASER_TRAILER: [&str; 9] =
+    ["x", "y", "theta", "odom_x", "odom_y", "odom_theta", "ipc_timestamp", "ipc_hostname", "logger_timestamp"];
 
 /// ROBOTLASER's fields after the remissions.
 const ROBOTLASER_TRAILER_LEN: usize = 14;
@@ -384,14 +367,7 @@ impl LogParser {
         tokens.extend(text.split_ascii_whitespace());
         // Capped so that one freak line does not make every later line allocate big.
         self.tokens_capacity = self.tokens_capacity.max(tokens.len().min(4096));
-        let mut fields = Fields {
-            source: &self.log.source,
-            line,
-            message_type,
-            tokens: &tokens,
-            pos: 1,
-            counted: false,
-        };
+        let mut fields = Fields { source: &self.log.source, line, message_type, tokens: &tokens, pos: 1, counted: false };
         match message_type {
             "ODOM" => {
                 let odom = parse_odom(&mut fields)?;
@@ -434,8 +410,7 @@ impl LogParser {
             Err(e) => {
                 let at = e.valid_up_to();
                 let before = bytes.get(..at).unwrap_or(bytes);
-                let index =
-                    before.split(|b| b.is_ascii_whitespace()).filter(|t| !t.is_empty()).count();
+                let index = before.split(|b| b.is_ascii_whitespace()).filter(|t| !t.is_empty()).count();
                 // `index` counts tokens started before the bad byte; if the bad byte
                 // continues a token, that token is number index-1.
                 let continues = before.last().is_some_and(|b| !b.is_ascii_whitespace());
@@ -447,10 +422,7 @@ impl LogParser {
             line,
             message_type: lossy_token(first_token(bytes)),
             field: "text".to_string(),
-            message: format!(
-                "invalid UTF-8 at byte {} of the line (in whitespace-separated field {field_index})",
-                offset + 1
-            ),
+            message: format!("invalid UTF-8 at byte {} of the line (in whitespace-separated field {field_index})", offset + 1),
         }
     }
 
@@ -480,8 +452,7 @@ impl LogParser {
         }
         // A PARAM is parsed only if some scan uses it: a log may carry odd values for
         // parameters nobody here reads.
-        let (mut front_flaser, mut rear_flaser, mut front_raw, mut rear_raw) =
-            (false, false, false, false);
+        let (mut front_flaser, mut rear_flaser, mut front_raw, mut rear_raw) = (false, false, false, false);
         for fixup in &self.fixups {
             match fixup {
                 Fixup::FlaserMaxRange { rear: false, .. } => front_flaser = true,
@@ -521,12 +492,7 @@ impl LogParser {
 
     /// A numeric PARAM, if `needed` and the log sets it; an error if it is set but not
     /// usable.
-    fn param_f64_if(
-        &self,
-        needed: bool,
-        name: &str,
-        positive: bool,
-    ) -> Result<Option<f64>, ParseError> {
+    fn param_f64_if(&self, needed: bool, name: &str, positive: bool) -> Result<Option<f64>, ParseError> {
         let Some(text) = self.log.params.get(name).filter(|_| needed) else {
             return Ok(None);
         };
@@ -607,9 +573,7 @@ fn count(token: &str) -> Result<usize, String> {
             _ => Err(format!("absurd count {v} (at most {MAX_READINGS} accepted)")),
         },
         Err(e) => match e.kind() {
-            IntErrorKind::PosOverflow => {
-                Err(format!("absurd count '{}' (at most {MAX_READINGS} accepted)", quote(token)))
-            }
+            IntErrorKind::PosOverflow => Err(format!("absurd count '{}' (at most {MAX_READINGS} accepted)", quote(token))),
             IntErrorKind::NegOverflow => Err(format!("negative count '{}'", quote(token))),
             _ => Err(format!("expected a whole-number count, got '{}'", quote(token))),
         },
@@ -643,11 +607,7 @@ impl<'a> Fields<'a> {
     }
 
     fn missing(&self, field: &str) -> ParseError {
-        let hint = if self.counted {
-            "truncated line, or a count that does not match the fields"
-        } else {
-            "truncated line?"
-        };
+        let hint = if self.counted { "truncated line, or a count that does not match the fields" } else { "truncated line?" };
         self.error(
             field,
             format!(
@@ -719,10 +679,8 @@ impl<'a> Fields<'a> {
             return Ok(());
         }
         let first = self.tokens.get(self.pos).copied().unwrap_or("");
-        Err(self.error(
-            "logger_timestamp",
-            format!("{extra} unexpected field(s) after the last field (first: '{}')", quote(first)),
-        ))
+        Err(self
+            .error("logger_timestamp", format!("{extra} unexpected field(s) after the last field (first: '{}')", quote(first))))
     }
 }
 
@@ -763,10 +721,7 @@ fn parse_flaser(f: &mut Fields, laser_id: u8) -> Result<LaserScan, ParseError> {
     if have > expected {
         return Err(f.error(
             "num_readings",
-            format!(
-                "declares {n} readings, but {have} fields follow it (expected {n} + {} = {expected})",
-                FLASER_TRAILER.len()
-            ),
+            format!("declares {n} readings, but {have} fields follow it (expected {n} + {} = {expected})", FLASER_TRAILER.len()),
         ));
     }
     if have < expected {
@@ -942,14 +897,7 @@ mod tests {
         )
     }
 
-    fn robotlaser(
-        id: u8,
-        n: usize,
-        remissions: usize,
-        laser: Pose2,
-        robot: Pose2,
-        t: f64,
-    ) -> String {
+    fn robotlaser(id: u8, n: usize, remissions: usize, laser: Pose2, robot: Pose2, t: f64) -> String {
         format!(
             "ROBOTLASER{id} 0 -1.5 3.0 0.02 30.0 0.01 0 {n} {} {remissions} {} {} {} {} {} {} {} \
              0.1 0.2 0.3 0.4 0.5 {t} nohost {t}",
@@ -969,9 +917,7 @@ mod tests {
     }
 
     fn close(a: &Pose2, b: &Pose2) -> bool {
-        (a.x - b.x).abs() < 1e-9
-            && (a.y - b.y).abs() < 1e-9
-            && normalize_angle(a.theta - b.theta).abs() < 1e-9
+        (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9 && normalize_angle(a.theta - b.theta).abs() < 1e-9
     }
 
     #[test]
@@ -1027,9 +973,7 @@ mod tests {
     fn max_range_params_apply_even_when_late() {
         let front = flaser("FLASER", 10, Pose2::IDENTITY, Pose2::IDENTITY, 1.0);
         let rear = flaser("RLASER", 10, Pose2::IDENTITY, Pose2::IDENTITY, 1.0);
-        let text = format!(
-            "PARAM robot_front_laser_max 50.0 nohost 0\n{front}\n{rear}\nPARAM robot_rear_laser_max 20 h 0\n"
-        );
+        let text = format!("PARAM robot_front_laser_max 50.0 nohost 0\n{front}\n{rear}\nPARAM robot_rear_laser_max 20 h 0\n");
         let log = parse(&text).unwrap();
         assert_eq!(log.scans[0].max_range_m, 50.0);
         assert_eq!(log.scans[1].max_range_m, 20.0);
@@ -1042,17 +986,9 @@ mod tests {
     #[test]
     fn bad_param_value_is_an_error_when_used() {
         let front = flaser("FLASER", 3, Pose2::IDENTITY, Pose2::IDENTITY, 1.0);
-        let shown = assert_field_error(
-            &format!("PARAM robot_front_laser_max fast\n{front}\n"),
-            1,
-            "robot_front_laser_max",
-        );
+        let shown = assert_field_error(&format!("PARAM robot_front_laser_max fast\n{front}\n"), 1, "robot_front_laser_max");
         assert!(shown.contains("'fast'"), "{shown}");
-        assert_field_error(
-            &format!("{front}\nPARAM robot_front_laser_max -5\n"),
-            2,
-            "robot_front_laser_max",
-        );
+        assert_field_error(&format!("{front}\nPARAM robot_front_laser_max -5\n"), 2, "robot_front_laser_max");
         // An unused PARAM may hold anything.
         let log = parse(&format!("PARAM robot_frontlaser_offset fast\n{front}\n")).unwrap();
         assert_eq!(log.params.len(), 1);
@@ -1085,11 +1021,7 @@ mod tests {
         assert_eq!((s.laser_id, s.line, s.ranges_m.len()), (1, 1, 5));
         assert_eq!((s.angle_min_rad, s.angle_increment_rad, s.max_range_m), (-1.5, 0.02, 30.0));
         assert_eq!(s.stamp_secs, 7.0);
-        assert!(
-            close(&s.robot_from_laser, &Pose2::new(0.22, 0.0, 0.0)),
-            "{:?}",
-            s.robot_from_laser
-        );
+        assert!(close(&s.robot_from_laser, &Pose2::new(0.22, 0.0, 0.0)), "{:?}", s.robot_from_laser);
         assert!(close(&s.odom.unwrap(), &robot));
         let s = &log.scans[1];
         assert_eq!((s.laser_id, s.ranges_m.len()), (2, 4));
@@ -1121,8 +1053,7 @@ mod tests {
 
     #[test]
     fn robotseen_detections() {
-        let text =
-            format!("ROBOTSEEN robot_b 2.0 -1.0 0.5 33.5 hostA 33.6\n{}\n", rawlaser(1, 1, 1.0));
+        let text = format!("ROBOTSEEN robot_b 2.0 -1.0 0.5 33.5 hostA 33.6\n{}\n", rawlaser(1, 1, 1.0));
         let log = parse(&text).unwrap();
         let d = &log.detections[0];
         assert_eq!((d.observed.as_str(), d.line, d.stamp_secs), ("robot_b", 1, 33.5));
@@ -1136,8 +1067,7 @@ mod tests {
             rawlaser(1, 1, 1.0)
         );
         let log = parse(&text).unwrap();
-        let skipped: Vec<(&str, usize)> =
-            log.skipped.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        let skipped: Vec<(&str, usize)> = log.skipped.iter().map(|(k, v)| (k.as_str(), *v)).collect();
         assert_eq!(skipped, vec![("NMEAGGA", 1), ("ROBOTLASER0", 1), ("SYNC", 1), ("TRUEPOS", 3)]);
         assert_eq!(log.line_count, 7);
     }
@@ -1178,10 +1108,8 @@ mod tests {
 
     #[test]
     fn non_numbers_name_the_field() {
-        let mut tokens: Vec<String> = flaser("FLASER", 30, Pose2::IDENTITY, Pose2::IDENTITY, 1.0)
-            .split(' ')
-            .map(str::to_string)
-            .collect();
+        let mut tokens: Vec<String> =
+            flaser("FLASER", 30, Pose2::IDENTITY, Pose2::IDENTITY, 1.0).split(' ').map(str::to_string).collect();
         let n = tokens.len();
         let mut with = |i: usize, v: &str| {
             let old = std::mem::replace(&mut tokens[i], v.to_string());
@@ -1207,8 +1135,7 @@ mod tests {
             assert!(shown.contains("finite"), "{shown}");
         }
         // A range must fit f32.
-        let line =
-            flaser("FLASER", 3, Pose2::IDENTITY, Pose2::IDENTITY, 1.0).replacen("1.01", "1e39", 1);
+        let line = flaser("FLASER", 3, Pose2::IDENTITY, Pose2::IDENTITY, 1.0).replacen("1.01", "1e39", 1);
         assert_field_error(&line, 1, "range[1]");
     }
 
@@ -1216,12 +1143,10 @@ mod tests {
     fn counts_that_do_not_match() {
         let line = flaser("FLASER", 5, Pose2::IDENTITY, Pose2::IDENTITY, 1.0);
         // Declares 4 but carries 5 readings: one field too many.
-        let shown =
-            assert_field_error(&line.replacen("FLASER 5", "FLASER 4", 1), 1, "num_readings");
+        let shown = assert_field_error(&line.replacen("FLASER 5", "FLASER 4", 1), 1, "num_readings");
         assert!(shown.contains("declares 4"), "{shown}");
         // Declares 6 but carries 5: the last field is missing.
-        let shown =
-            assert_field_error(&line.replacen("FLASER 5", "FLASER 6", 1), 1, "logger_timestamp");
+        let shown = assert_field_error(&line.replacen("FLASER 5", "FLASER 6", 1), 1, "logger_timestamp");
         assert!(shown.contains("num_readings = 6"), "{shown}");
         // ROBOTLASER: an extra range lands on num_remissions.
         let rl = robotlaser(1, 3, 0, Pose2::IDENTITY, Pose2::IDENTITY, 1.0);
@@ -1256,9 +1181,7 @@ mod tests {
 
     #[test]
     fn invalid_utf8_reports_the_line() {
-        let mut bytes =
-            b"# ok\nODOM 1 2 3 0 0 0 5.0 nohost 5.0\nODOM 1 2 \xff\xfe 0 0 0 5.0 nohost 5.0\n"
-                .to_vec();
+        let mut bytes = b"# ok\nODOM 1 2 3 0 0 0 5.0 nohost 5.0\nODOM 1 2 \xff\xfe 0 0 0 5.0 nohost 5.0\n".to_vec();
         let e = parse_carmen(bytes.as_slice(), "bin.clf").err().unwrap();
         let shown = e.to_string();
         assert_eq!(e.line(), Some(3), "{shown}");
@@ -1284,10 +1207,7 @@ mod tests {
         let e = parse_err("ODOM 1 2 3 0 0 0 5.0 nohost 5.0\nSYNC 1\n");
         let shown = e.to_string();
         assert!(matches!(e, ParseError::Empty { .. }), "{e:?}");
-        assert!(
-            shown.contains("no laser scans in test.clf") && shown.contains("1 ODOM"),
-            "{shown}"
-        );
+        assert!(shown.contains("no laser scans in test.clf") && shown.contains("1 ODOM"), "{shown}");
         assert!(shown.contains("1 SYNC skipped"), "{shown}");
     }
 
@@ -1366,9 +1286,7 @@ mod tests {
     fn missing_file_is_io_error_with_path() {
         let path = temp_path("does-not-exist.clf");
         let e = read_carmen(&path).err().unwrap();
-        assert!(
-            matches!(&e, ParseError::Io { source, .. } if source.kind() == io::ErrorKind::NotFound)
-        );
+        assert!(matches!(&e, ParseError::Io { source, .. } if source.kind() == io::ErrorKind::NotFound));
         assert!(e.to_string().starts_with(&path.display().to_string()), "{e}");
     }
 

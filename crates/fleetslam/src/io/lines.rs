@@ -70,7 +70,6 @@ pub fn robotseen_line(out: &mut String, observed: &str, observer_from_observed: 
     let _ = writeln!(out, "ROBOTSEEN {observed} {:.6} {:.6} {:.6} {stamp_secs:.6} {host} {stamp_secs:.6}", p.x, p.y, p.theta);
 }
 
-
 /// The log's ODOM records, one laser's scans (as ROBOTLASER lines with their
 /// odometry, the message's own or else as `how` says) and its ROBOTSEEN detections, one
 /// line each (no newline), in time order; at one stamp ODOM, then ROBOTSEEN, then the

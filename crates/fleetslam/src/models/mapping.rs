@@ -19,7 +19,13 @@ pub fn integrate_scan(grid: &mut TiledGrid, config: &GridConfig, world_from_robo
 /// Adds one scan, marking free only the cells within `free_m` before each end point
 /// (0: the end points alone, the paper's approximation for its particles' maps;
 /// infinity: whole beams, as `integrate_scan`).
-pub fn integrate_scan_within(grid: &mut TiledGrid, config: &GridConfig, world_from_robot: &Pose2, scan: &PreparedScan, free_m: f64) {
+pub fn integrate_scan_within(
+    grid: &mut TiledGrid,
+    config: &GridConfig,
+    world_from_robot: &Pose2,
+    scan: &PreparedScan,
+    free_m: f64,
+) {
     let to_world = world_from_robot.transform();
     let (ox, oy) = to_world.apply(scan.origin_in_robot.0, scan.origin_in_robot.1);
     let res = grid.resolution_m();

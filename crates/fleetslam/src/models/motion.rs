@@ -26,10 +26,9 @@ impl MotionModel {
         let c = &self.config;
         let distance_m = increment.translation_norm();
         let turn_rad = increment.theta.abs();
-        let translation = (c.translation_noise_per_m * distance_m + c.translation_noise_per_rad * turn_rad)
-            .max(c.min_translation_noise_m);
-        let rotation =
-            (c.rotation_noise_per_rad * turn_rad + c.rotation_noise_per_m * distance_m).max(c.min_rotation_noise_rad);
+        let translation =
+            (c.translation_noise_per_m * distance_m + c.translation_noise_per_rad * turn_rad).max(c.min_translation_noise_m);
+        let rotation = (c.rotation_noise_per_rad * turn_rad + c.rotation_noise_per_m * distance_m).max(c.min_rotation_noise_rad);
         (translation, rotation)
     }
 
@@ -37,11 +36,7 @@ impl MotionModel {
     pub fn sample_increment<R: Rng + ?Sized>(&self, increment: &Pose2, rng: &mut R) -> Pose2 {
         let (sd_t, sd_r) = self.noise_std(increment);
         let n = |rng: &mut R| -> f64 { rng.sample(StandardNormal) };
-        Pose2::new(
-            increment.x + sd_t * n(rng),
-            increment.y + sd_t * n(rng),
-            increment.theta + sd_r * n(rng),
-        )
+        Pose2::new(increment.x + sd_t * n(rng), increment.y + sd_t * n(rng), increment.theta + sd_r * n(rng))
     }
 
     /// A: the pose after `increment`, starting from `world_from_robot_before`.

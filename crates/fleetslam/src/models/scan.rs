@@ -32,10 +32,7 @@ impl PreparedScan {
         robot_from_laser: &Pose2,
         config: &SensorConfig,
     ) -> Self {
-        let mut scan = PreparedScan {
-            origin_in_robot: (robot_from_laser.x, robot_from_laser.y),
-            ..Default::default()
-        };
+        let mut scan = PreparedScan { origin_in_robot: (robot_from_laser.x, robot_from_laser.y), ..Default::default() };
         let usable = config.usable_range_m.min(max_range_m);
         for (i, &r) in ranges_m.iter().enumerate() {
             let r = r as f64;
@@ -54,12 +51,7 @@ impl PreparedScan {
                 scan.scored_in_robot.push(p);
             }
         }
-        scan.reach_m = scan
-            .hits_in_robot
-            .iter()
-            .chain(&scan.clear_ends_in_robot)
-            .map(|&(x, y)| x.hypot(y))
-            .fold(0.0, f64::max);
+        scan.reach_m = scan.hits_in_robot.iter().chain(&scan.clear_ends_in_robot).map(|&(x, y)| x.hypot(y)).fold(0.0, f64::max);
         scan
     }
 

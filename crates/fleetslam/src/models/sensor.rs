@@ -216,10 +216,14 @@ mod tests {
         assert!(scan.scored_in_robot.len() > 64);
         let pose = Pose2::new(0.1, -0.2, 0.05);
         let to_world = pose.transform();
-        let terms: Vec<f64> = scan.scored_in_robot.iter().map(|&(px, py)| {
-            let (x, y) = to_world.apply(px, py);
-            s.point_log_likelihood(&g, x, y)
-        }).collect();
+        let terms: Vec<f64> = scan
+            .scored_in_robot
+            .iter()
+            .map(|&(px, py)| {
+                let (x, y) = to_world.apply(px, py);
+                s.point_log_likelihood(&g, x, y)
+            })
+            .collect();
         let kinds = |want: f64| terms.iter().filter(|&&t| (t - want).abs() < 1e-12).count();
         assert!(kinds(cfg.random_likelihood.ln()) > 0 && kinds(cfg.unknown_likelihood.ln()) > 0);
         assert!(terms.len() > kinds(cfg.random_likelihood.ln()) + kinds(cfg.unknown_likelihood.ln()), "some hits");
@@ -233,10 +237,12 @@ mod tests {
         let cfg = SensorConfig::default();
         let s = SensorModel::new(&cfg, &GridConfig::default());
         let g = wall_grid();
-        let ranges: Vec<f32> = (0..21).map(|i| {
-            let a = -0.5 + i as f64 * 0.05;
-            (1.0 / a.cos()) as f32
-        }).collect();
+        let ranges: Vec<f32> = (0..21)
+            .map(|i| {
+                let a = -0.5 + i as f64 * 0.05;
+                (1.0 / a.cos()) as f32
+            })
+            .collect();
         let scan = PreparedScan::new(&ranges, -0.5, 0.05, 80.0, &Pose2::IDENTITY, &cfg);
         let right = s.log_likelihood(&g, &Pose2::IDENTITY, &scan);
         let wrong = s.log_likelihood(&g, &Pose2::new(-0.1, 0.0, 0.0), &scan);

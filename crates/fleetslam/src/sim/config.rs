@@ -400,13 +400,16 @@ impl SimConfig {
         if !non_negative(d.range_m) {
             return bad("detector", "range_m", "must be >= 0");
         }
-        for (field, v) in [("sigma_xy_m", d.sigma_xy_m), ("sigma_theta_rad", d.sigma_theta_rad), ("min_interval_s", d.min_interval_s)] {
+        for (field, v) in
+            [("sigma_xy_m", d.sigma_xy_m), ("sigma_theta_rad", d.sigma_theta_rad), ("min_interval_s", d.min_interval_s)]
+        {
             if !non_negative(v) {
                 return bad("detector", field, "must be >= 0");
             }
         }
         let e = &self.exploration;
-        if !positive(e.grid_resolution_m) || e.grid_resolution_m > 1.0 || e.grid_resolution_m < self.world.resolution_m.min(0.02) {
+        if !positive(e.grid_resolution_m) || e.grid_resolution_m > 1.0 || e.grid_resolution_m < self.world.resolution_m.min(0.02)
+        {
             return bad("exploration", "grid_resolution_m", "must be in [0.02, 1] metres");
         }
         for (field, v) in [

@@ -25,8 +25,8 @@ pub use world::{World, WorldError};
 
 use crate::filter::rng::stream;
 use crate::geometry::Pose2;
-use nav::{default_starts, Knowledge, NavGrid, Planner};
 use crate::io::lines::{self, BeamGeometry};
+use nav::{default_starts, Knowledge, NavGrid, Planner};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use robot::{dist, Agent, Context, OdometryErrors, Task, Team};
@@ -165,7 +165,13 @@ impl Simulation {
         let l = &config.laser;
         let fov = l.field_of_view_deg.to_radians();
         let full_circle = (fov - 2.0 * std::f64::consts::PI).abs() < 1e-9;
-        let increment = if l.beams < 2 { 0.0 } else if full_circle { fov / l.beams as f64 } else { fov / (l.beams - 1) as f64 };
+        let increment = if l.beams < 2 {
+            0.0
+        } else if full_circle {
+            fov / l.beams as f64
+        } else {
+            fov / (l.beams - 1) as f64
+        };
         let start = if l.beams < 2 { 0.0 } else { -0.5 * fov };
         let beam_angles_rad = (0..l.beams).map(|b| start + b as f64 * increment).collect();
         let geometry = BeamGeometry {
@@ -257,20 +263,15 @@ impl Simulation {
 
     /// The team's `team.toml` text.
     pub fn team_toml(&self) -> String {
-        let initial: Vec<Pose2> = self
-            .config
-            .robots
-            .iter()
-            .map(|s| s.start.map_or(Pose2::IDENTITY, |[x, y, t]| Pose2::new(x, y, t)))
-            .collect();
+        let initial: Vec<Pose2> =
+            self.config.robots.iter().map(|s| s.start.map_or(Pose2::IDENTITY, |[x, y, t]| Pose2::new(x, y, t))).collect();
         output::team_toml(&self.names(), self.config.robot.radius_m, &self.config.detector, &initial)
     }
 
     /// The truth map as occupancy probabilities (row 0 lowest y; NaN where no robot
     /// can see), with the grid's resolution and origin.
     pub fn truth_map(&self) -> (Vec<f32>, usize, usize, f64, (f64, f64)) {
-        let seeds: Vec<(f64, f64)> =
-            self.config.robots.iter().filter_map(|s| s.start.map(|p| (p[0], p[1]))).collect();
+        let seeds: Vec<(f64, f64)> = self.config.robots.iter().filter_map(|s| s.start.map(|p| (p[0], p[1]))).collect();
         let w = &self.world;
         (w.truth_probability(&seeds), w.width(), w.height(), w.resolution_m(), w.origin_m())
     }
@@ -365,7 +366,9 @@ impl Simulation {
 
         // The drive's limits.
         let r = &c.robot;
-        let speed = speed_cmd.clamp(a.speed_mps - r.max_accel_mps2 * dt, a.speed_mps + r.max_accel_mps2 * dt).clamp(-0.5 * r.max_speed_mps, r.max_speed_mps);
+        let speed = speed_cmd
+            .clamp(a.speed_mps - r.max_accel_mps2 * dt, a.speed_mps + r.max_accel_mps2 * dt)
+            .clamp(-0.5 * r.max_speed_mps, r.max_speed_mps);
         let turn = turn_cmd
             .clamp(a.turn_rps - r.max_turn_accel_rps2 * dt, a.turn_rps + r.max_turn_accel_rps2 * dt)
             .clamp(-r.max_turn_rps, r.max_turn_rps);
@@ -377,9 +380,10 @@ impl Simulation {
         let (nx, ny) = (a.pose.x + speed * dt * mid.cos(), a.pose.y + speed * dt * mid.sin());
         let min_gap = 2.0 * r.radius_m + ROBOT_GAP_M;
         let here = (a.pose.x, a.pose.y);
-        let blocker = positions.iter().enumerate().position(|(j, &p)| {
-            j != i && dist((nx, ny), p) < min_gap && dist((nx, ny), p) <= dist(here, p)
-        });
+        let blocker = positions
+            .iter()
+            .enumerate()
+            .position(|(j, &p)| j != i && dist((nx, ny), p) < min_gap && dist((nx, ny), p) <= dist(here, p));
         let moved = speed != 0.0 && blocker.is_none() && self.world.disc_is_free(nx, ny, r.radius_m);
         let d = if moved { speed * dt } else { 0.0 };
         if speed != 0.0 && !moved {
@@ -394,7 +398,8 @@ impl Simulation {
             }
             _ => a.blocked_by = None,
         }
-        a.pose = if moved { Pose2::new(nx, ny, a.pose.theta + dtheta) } else { Pose2::new(a.pose.x, a.pose.y, a.pose.theta + dtheta) };
+        a.pose =
+            if moved { Pose2::new(nx, ny, a.pose.theta + dtheta) } else { Pose2::new(a.pose.x, a.pose.y, a.pose.theta + dtheta) };
         a.speed_mps = if moved { speed } else { 0.0 };
         a.turn_rps = turn;
         a.distance_m += d.abs();
@@ -441,7 +446,14 @@ impl Simulation {
             let from = (world_from_laser.x, world_from_laser.y);
             for ((&b, &range), &hit) in self.beam_angles_rad.iter().zip(&self.ranges).zip(&self.hits) {
                 if hit != Hit::Robot {
-                    k.add_beam(&self.nav, from, world_from_laser.theta + b, range, hit == Hit::Wall, c.exploration.sensing_range_m);
+                    k.add_beam(
+                        &self.nav,
+                        from,
+                        world_from_laser.theta + b,
+                        range,
+                        hit == Hit::Wall,
+                        c.exploration.sensing_range_m,
+                    );
                 }
             }
         }

@@ -64,10 +64,7 @@ impl NavGrid {
     #[inline]
     pub fn centre(&self, i: usize) -> (f64, f64) {
         let (ix, iy) = (i % self.width, i / self.width);
-        (
-            self.origin_m.0 + (ix as f64 + 0.5) * self.resolution_m,
-            self.origin_m.1 + (iy as f64 + 0.5) * self.resolution_m,
-        )
+        (self.origin_m.0 + (ix as f64 + 0.5) * self.resolution_m, self.origin_m.1 + (iy as f64 + 0.5) * self.resolution_m)
     }
 
     /// Whether a robot can drive the straight segment (samples every half cell).
@@ -133,7 +130,15 @@ impl Knowledge {
 
     /// Marks the cells one beam crossed free and, for a wall return within
     /// `sensing_range_m`, its end cell occupied. Occupied stays occupied.
-    pub fn add_beam(&mut self, nav: &NavGrid, from: (f64, f64), angle_rad: f64, range_m: f64, wall_hit: bool, sensing_range_m: f64) {
+    pub fn add_beam(
+        &mut self,
+        nav: &NavGrid,
+        from: (f64, f64),
+        angle_rad: f64,
+        range_m: f64,
+        wall_hit: bool,
+        sensing_range_m: f64,
+    ) {
         let reach_m = range_m.min(sensing_range_m);
         let hit = wall_hit && range_m <= sensing_range_m;
         let gx = (from.0 - nav.origin_m.0) / nav.resolution_m;
@@ -332,7 +337,14 @@ pub struct Start {
 /// 1-1.5 m apart in sight of each other, headings at random. Sites are chosen by
 /// farthest-point sampling of path distance over the largest drivable region,
 /// among cells at least `open_m` from walls.
-pub fn default_starts(world: &World, nav: &NavGrid, robots: usize, open_m: f64, radius_m: f64, rng: &mut Pcg64Mcg) -> Result<Vec<Start>, String> {
+pub fn default_starts(
+    world: &World,
+    nav: &NavGrid,
+    robots: usize,
+    open_m: f64,
+    radius_m: f64,
+    rng: &mut Pcg64Mcg,
+) -> Result<Vec<Start>, String> {
     let region = largest_region(nav);
     let open: Vec<usize> = (0..nav.free.len()).filter(|&i| region[i] && nav.clearance_m[i] as f64 >= open_m).collect();
     if open.is_empty() {
@@ -360,7 +372,10 @@ pub fn default_starts(world: &World, nav: &NavGrid, robots: usize, open_m: f64, 
     for (site, &cell) in chosen.iter().enumerate() {
         let a = nav.centre(cell);
         let mut place = |p: (f64, f64), starts: &mut Vec<Start>| {
-            starts.push(Start { pose: Pose2::new(p.0, p.1, rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI)), group: site });
+            starts.push(Start {
+                pose: Pose2::new(p.0, p.1, rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI)),
+                group: site,
+            });
         };
         place(a, &mut starts);
         if site < pairs {
@@ -428,14 +443,19 @@ mod tests {
         let b = nav.index_of(30.5, 16.5).unwrap();
         assert!(nav.free[a] && nav.free[b]);
         let mut found = None;
-        planner.search(&nav, a, |i| nav.free[i], |i, c| {
-            if i == b {
-                found = Some(c);
-                Flow::Stop
-            } else {
-                Flow::Continue
-            }
-        });
+        planner.search(
+            &nav,
+            a,
+            |i| nav.free[i],
+            |i, c| {
+                if i == b {
+                    found = Some(c);
+                    Flow::Stop
+                } else {
+                    Flow::Continue
+                }
+            },
+        );
         let c = found.unwrap();
         let path = planner.path_to(b);
         assert_eq!((path[0], *path.last().unwrap()), (a, b));

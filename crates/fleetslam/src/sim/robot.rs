@@ -116,14 +116,7 @@ const WANDER_MIN_M: f64 = 4.0;
 
 impl Agent {
     #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        name: String,
-        pose: Pose2,
-        task: Task,
-        errors: OdometryErrors,
-        initial_spin: bool,
-        rngs: [Pcg64Mcg; 4],
-    ) -> Agent {
+    pub fn new(name: String, pose: Pose2, task: Task, errors: OdometryErrors, initial_spin: bool, rngs: [Pcg64Mcg; 4]) -> Agent {
         let [rng_motion, rng_odometry, rng_laser, rng_detector] = rngs;
         let mode = match (&task, initial_spin) {
             (Task::Explore(_), true) => Mode::Spin(2.0 * std::f64::consts::PI),
@@ -323,8 +316,7 @@ impl Agent {
         // Cells near another robot are closed while avoiding robots.
         let keep_off_m = 2.0 * ctx.robot.radius_m + ctx.robot.safety_margin_m + nav.resolution_m;
         let avoid = self.avoid_robots;
-        let others: Vec<(f64, f64)> =
-            team.positions.iter().enumerate().filter(|&(j, _)| j != team.me).map(|(_, &p)| p).collect();
+        let others: Vec<(f64, f64)> = team.positions.iter().enumerate().filter(|&(j, _)| j != team.me).map(|(_, &p)| p).collect();
         let near_robot = |i: usize| {
             let c = nav.centre(i);
             avoid && others.iter().any(|&p| dist(c, p) < keep_off_m)
@@ -340,14 +332,19 @@ impl Agent {
                     return;
                 };
                 let mut reached = false;
-                planner.search(nav, start, |i| nav.free[i] && !near_robot(i), |i, _| {
-                    if i == g {
-                        reached = true;
-                        Flow::Stop
-                    } else {
-                        Flow::Continue
-                    }
-                });
+                planner.search(
+                    nav,
+                    start,
+                    |i| nav.free[i] && !near_robot(i),
+                    |i, _| {
+                        if i == g {
+                            reached = true;
+                            Flow::Stop
+                        } else {
+                            Flow::Continue
+                        }
+                    },
+                );
                 reached.then_some((g, Some(w)))
             }
             Task::Explore(k) => {
@@ -405,13 +402,18 @@ impl Agent {
                         } else {
                             let g = far[self.rng_motion.gen_range(0..far.len())];
                             // Search again to set the parents for this goal.
-                            planner.search(nav, start, |i| nav.free[i] && k.state(i) == FREE && !near_robot(i), |i, _| {
-                                if i == g {
-                                    Flow::Stop
-                                } else {
-                                    Flow::Continue
-                                }
-                            });
+                            planner.search(
+                                nav,
+                                start,
+                                |i| nav.free[i] && k.state(i) == FREE && !near_robot(i),
+                                |i, _| {
+                                    if i == g {
+                                        Flow::Stop
+                                    } else {
+                                        Flow::Continue
+                                    }
+                                },
+                            );
                             self.wander = true;
                             Some((g, None))
                         }

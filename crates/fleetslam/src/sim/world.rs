@@ -99,10 +99,7 @@ impl World {
     }
 
     pub fn cell_centre(&self, ix: usize, iy: usize) -> (f64, f64) {
-        (
-            self.origin_m.0 + (ix as f64 + 0.5) * self.resolution_m,
-            self.origin_m.1 + (iy as f64 + 0.5) * self.resolution_m,
-        )
+        (self.origin_m.0 + (ix as f64 + 0.5) * self.resolution_m, self.origin_m.1 + (iy as f64 + 0.5) * self.resolution_m)
     }
 
     /// Occupied, or outside the grid.
@@ -118,9 +115,7 @@ impl World {
     #[inline]
     pub fn clearance_at(&self, x: f64, y: f64) -> f64 {
         match self.cell_of(x, y) {
-            Some((ix, iy)) => {
-                (self.clearance_m[iy * self.width + ix] as f64 - self.resolution_m * FRAC_1_SQRT_2).max(0.0)
-            }
+            Some((ix, iy)) => (self.clearance_m[iy * self.width + ix] as f64 - self.resolution_m * FRAC_1_SQRT_2).max(0.0),
             None => 0.0,
         }
     }
@@ -214,7 +209,15 @@ impl World {
         self.occupied
             .iter()
             .zip(&reach)
-            .map(|(&occ, &r)| if occ { 1.0 } else if r { 0.0 } else { f32::NAN })
+            .map(|(&occ, &r)| {
+                if occ {
+                    1.0
+                } else if r {
+                    0.0
+                } else {
+                    f32::NAN
+                }
+            })
             .collect()
     }
 
@@ -470,7 +473,13 @@ impl Plan {
             let (a, b) = (xc - c / 2.0, xc + c / 2.0);
             self.wall(a, iy0, a, iy1);
             self.wall(b, iy0, b, iy1);
-            self.fill(a + self.half_wall_m, iy0 - self.half_wall_m - self.resolution_m, b - self.half_wall_m, iy1 + self.half_wall_m + self.resolution_m, false);
+            self.fill(
+                a + self.half_wall_m,
+                iy0 - self.half_wall_m - self.resolution_m,
+                b - self.half_wall_m,
+                iy1 + self.half_wall_m + self.resolution_m,
+                false,
+            );
             vec![(ix0, a), (b, ix1)]
         } else {
             vec![(ix0, ix1)]

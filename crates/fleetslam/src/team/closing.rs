@@ -18,9 +18,9 @@ use crate::config::{Config, SensorConfig};
 use crate::frontend::select_points;
 use crate::geometry::Pose2;
 use crate::grid::TiledGrid;
+use crate::input::ScanRecord;
 use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
 use crate::models::{integrate_scan, PreparedScan};
-use crate::input::ScanRecord;
 
 use super::InstancePath;
 
@@ -88,7 +88,10 @@ impl LoopJob {
             .scans
             .iter()
             .map(|scans| {
-                scans.iter().map(|s| s.as_ref().map(|s| select_points(&s.prepare(&c.sensor), &c.lodometry)).unwrap_or_default()).collect()
+                scans
+                    .iter()
+                    .map(|s| s.as_ref().map(|s| select_points(&s.prepare(&c.sensor), &c.lodometry)).unwrap_or_default())
+                    .collect()
             })
             .collect();
         let chains: Vec<Vec<PathScan>> = (0..self.paths.len())
@@ -104,8 +107,12 @@ impl LoopJob {
             .collect();
         let chain_refs: Vec<&[PathScan]> = chains.iter().map(|c| c.as_slice()).collect();
         let (poses, stats) = close_team_loops(&chain_refs, &self.relations, &c.lodometry, &c.loops, c.filter.parallel);
-        let paths: Vec<InstancePath> =
-            self.paths.iter().zip(poses).map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect()).collect();
+        let paths: Vec<InstancePath> = self
+            .paths
+            .iter()
+            .zip(poses)
+            .map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect())
+            .collect();
         let mut map = TiledGrid::with_threshold(c.grid.resolution_m, c.grid.occupied_threshold_log_odds);
         for &(r, k) in &self.draws {
             if let Some(scan) = &self.scans[r][k] {

@@ -27,16 +27,16 @@
 
 use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig, TeamConfig, TeamMode};
 use crate::filter::particles::{mask_near, Teammates};
-use crate::models::scan::detection_discs;
-use crate::models::{integrate_scan, PreparedScan};
 use crate::filter::rng::{mix64, stream};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
+use crate::frontend::{Lodometry, LodometryStats};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
-use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::input::{chain_by_motion, odometry_moves, records_of, scan_records, InputError, ScanRecord};
-use crate::frontend::{Lodometry, LodometryStats};
+use crate::io::carmen::{CarmenLog, ParseError, RobotSeen};
 use crate::loops::{LoopStats, Relation};
+use crate::models::scan::detection_discs;
+use crate::models::{integrate_scan, PreparedScan};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
@@ -45,8 +45,8 @@ use std::time::Instant;
 
 mod closing;
 mod queue;
-pub use closing::{ClosedLoops, LoopJob};
 use closing::{prepare_taken, TakenScan};
+pub use closing::{ClosedLoops, LoopJob};
 pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
 
 /// (scan index, pose) along one instance's path, in the order it was driven.
@@ -257,7 +257,13 @@ impl FrontEndRun {
 
 /// A robot's front end on one of its scans, masked with the detection discs: the
 /// scan's motion-source pose.
-fn front_end_pose(front_end: &mut Lodometry, record: &ScanRecord, discs: &[(f64, f64, f64)], sensor: &SensorConfig, has_odometry: bool) -> Pose2 {
+fn front_end_pose(
+    front_end: &mut Lodometry,
+    record: &ScanRecord,
+    discs: &[(f64, f64, f64)],
+    sensor: &SensorConfig,
+    has_odometry: bool,
+) -> Pose2 {
     let mut scan = record.prepare(sensor);
     if !discs.is_empty() {
         scan = scan.without_points_near(discs);
@@ -484,8 +490,7 @@ impl TeamMapper {
             return Err(TeamError::UnknownOrigin(spec.origin.clone(), names.join(", ")));
         }
         if config.team.mode == TeamMode::Known {
-            let missing: Vec<&str> =
-                names.iter().filter(|n| !spec.initial_poses.contains_key(*n)).map(|n| n.as_str()).collect();
+            let missing: Vec<&str> = names.iter().filter(|n| !spec.initial_poses.contains_key(*n)).map(|n| n.as_str()).collect();
             if !missing.is_empty() {
                 return Err(TeamError::MissingInitialPoses(missing.join(", ")));
             }
@@ -700,7 +705,11 @@ impl TeamMapper {
         let mut run = FrontEndRun {
             front_ends: self.robots.iter_mut().map(|r| r.front_end.take()).collect(),
             seen: self.robots.iter().map(|r| r.recent_seen.clone()).collect(),
-            done: self.robots.iter().map(|r| r.ahead.back().map(|a| a.0 as isize).unwrap_or(r.stamps.len() as isize - 1)).collect(),
+            done: self
+                .robots
+                .iter()
+                .map(|r| r.ahead.back().map(|a| a.0 as isize).unwrap_or(r.stamps.len() as isize - 1))
+                .collect(),
             has_odometry: self.robots.iter().map(|r| r.has_odometry).collect(),
             team: self.config.team.clone(),
             sensor: self.config.sensor.clone(),
@@ -711,7 +720,13 @@ impl TeamMapper {
         self.store_ahead(results);
         while self.next_event < end {
             let (a, b) = (self.next_event, (self.next_event + CHUNK).min(end));
-            let next_end = if b < end { (b + CHUNK).min(end) } else if !self.open { (b + CHUNK).min(self.events.len()) } else { b };
+            let next_end = if b < end {
+                (b + CHUNK).min(end)
+            } else if !self.open {
+                (b + CHUNK).min(self.events.len())
+            } else {
+                b
+            };
             let next = (next_end > b).then(|| self.front_end_items(b, next_end, &mut run.done));
             let (results, ()) = rayon::join(
                 || next.map(|items| run.run(items)),
@@ -746,7 +761,11 @@ impl TeamMapper {
                     if todo {
                         done[robot] = index as isize;
                     }
-                    items[robot].push(FrontEndItem::Scan { index, stamp: record.stamp_secs, record: todo.then(|| record.clone()) });
+                    items[robot].push(FrontEndItem::Scan {
+                        index,
+                        stamp: record.stamp_secs,
+                        record: todo.then(|| record.clone()),
+                    });
                 }
             }
         }
@@ -778,7 +797,10 @@ impl TeamMapper {
                 let discs = detection_discs(&robot.recent_seen, stamp, team, self.spec.robot_radius_m);
                 // (Beside the filter, the front ends are out of the robots: every
                 // scan read then finds its pose computed ahead.)
-                debug_assert!(robot.front_end.is_some() || self.config.input.motion == MotionSource::Odometry, "scan {i} of robot {r} has no front end");
+                debug_assert!(
+                    robot.front_end.is_some() || self.config.input.motion == MotionSource::Odometry,
+                    "scan {i} of robot {r} has no front end"
+                );
                 let pose = match &mut robot.front_end {
                     Some(front_end) => front_end_pose(front_end, record, &discs, sensor, robot.has_odometry),
                     None => record.odom,
@@ -1249,7 +1271,11 @@ impl TeamMapper {
             return None;
         }
         let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.filter_path(r)).collect();
-        let stamps = paths.iter().enumerate().map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect()).collect();
+        let stamps = paths
+            .iter()
+            .enumerate()
+            .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect())
+            .collect();
         let scans = paths
             .iter()
             .enumerate()
@@ -1352,7 +1378,13 @@ impl TeamMapper {
                 let (ia, ib) = (paths[e.observer][ja].0 as usize, paths[q][jb].0 as usize);
                 let to_t = observer.motion_poses[ia].between(&observer.motion_at(e.stamp_secs));
                 let from_t = observed.motion_at(e.stamp_secs).between(&observed.motion_poses[ib]);
-                Some(Relation { a: (e.observer, ja), b: (q, jb), z: to_t * e.pose * from_t, sigma_xy_m: sxy, sigma_theta_rad: sth })
+                Some(Relation {
+                    a: (e.observer, ja),
+                    b: (q, jb),
+                    z: to_t * e.pose * from_t,
+                    sigma_xy_m: sxy,
+                    sigma_theta_rad: sth,
+                })
             })
             .collect()
     }
