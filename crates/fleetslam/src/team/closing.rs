@@ -22,7 +22,7 @@ use crate::input::ScanRecord;
 use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
 use crate::models::{integrate_scan, PreparedScan};
 
-use super::InstancePath;
+use super::*;
 
 /// A scan as the filter took it: the record, and the discs (x, y, radius, robot
 /// frame) around the robots it saw, whose points were left out.
@@ -152,6 +152,153 @@ impl ClosedLoops {
                     Ok(f) => (i, closed_a * filter[f].1.between(&pose)),
                     Err(_) => (i, pose),
                 }
+            })
+            .collect()
+    }
+}
+
+impl TeamMapper {
+    /// The map drawn with whole beams along the closed paths: the job's map, and the
+    /// updates the filter made since at their carried poses (`ClosedLoops::correct`),
+    /// each scan as the filter took it (the robots it saw masked out).
+    pub(super) fn draw_closed_map(&self, closed: &ClosedLoops) -> TiledGrid {
+        let grid = &self.config.grid;
+        let mut map = closed.map.clone();
+        let since = &self.update_log[closed.updates.min(self.update_log.len())..];
+        if since.is_empty() {
+            return map;
+        }
+        let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.closed_path(r)).collect();
+        for u in since {
+            let i = self.robots[u.robot].kept[u.kept] as u32;
+            let path = &paths[u.robot];
+            if let Ok(k) = path.binary_search_by_key(&i, |x| x.0) {
+                integrate_scan(&mut map, grid, &path[k].1, &self.kept_scan(u.robot, u.kept));
+            }
+        }
+        map
+    }
+
+    /// Closes the loops of the whole team in one pose graph (`[loops]`, see
+    /// `loops.rs` and `closing.rs`): a chain per robot along the best particle's paths
+    /// of both its instances, loop edges within and across robots, and an edge for
+    /// every encounter between two robots in the map (detector noise from team.toml).
+    /// The trajectories and the map are then the closed paths'. None if `[loops]
+    /// enabled` is off.
+    pub fn close_loops(&mut self) -> Option<LoopStats> {
+        let closed = self.loop_job()?.run();
+        let stats = closed.stats;
+        self.apply_loops(closed).expect("this mapper's own job");
+        Some(stats)
+    }
+
+    /// The team's loop-closing problem as it stands (`closing.rs`, step 1), to run
+    /// anywhere; None if `[loops] enabled` is off.
+    pub fn loop_job(&self) -> Option<LoopJob> {
+        if !self.config.loops.enabled {
+            return None;
+        }
+        let paths: Vec<InstancePath> = (0..self.robots.len()).map(|r| self.filter_path(r)).collect();
+        let stamps = paths
+            .iter()
+            .enumerate()
+            .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect())
+            .collect();
+        let scans = paths
+            .iter()
+            .enumerate()
+            .map(|(r, path)| {
+                let robot = &self.robots[r];
+                path.iter()
+                    .map(|&(i, _)| {
+                        let p = self.kept_position(r, i as usize)?;
+                        Some(TakenScan { record: robot.records[robot.kept[p]].clone(), mask: robot.kept_masks[p].clone() })
+                    })
+                    .collect()
+            })
+            .collect();
+        let draws = self
+            .update_log
+            .iter()
+            .filter_map(|u| {
+                let i = self.robots[u.robot].kept[u.kept] as u32;
+                paths[u.robot].binary_search_by_key(&i, |x| x.0).ok().map(|k| (u.robot, k))
+            })
+            .collect();
+        let relations = self.encounter_relations(&paths);
+        Some(LoopJob { paths, stamps, scans, relations, draws, updates: self.update_log.len(), config: self.config.clone() })
+    }
+
+    /// Keeps a solved job (`closing.rs`, step 3): the trajectories, the transforms
+    /// and the map are its closed paths', carried on to the updates made since. A job
+    /// of more updates than this mapper made (another mapper's) is refused.
+    pub fn apply_loops(&mut self, closed: ClosedLoops) -> Result<(), String> {
+        if closed.updates > self.update_log.len() || closed.paths.len() != self.robots.len() {
+            return Err(format!(
+                "a loop closing of {} updates and {} robots does not belong to this team ({} updates, {} robots)",
+                closed.updates,
+                closed.paths.len(),
+                self.update_log.len(),
+                self.robots.len()
+            ));
+        }
+        self.closed = Some(closed);
+        Ok(())
+    }
+
+    /// Robot r's path in scan order: the filter's, or after a loop closing its closed
+    /// path carried on to the scans taken since.
+    pub(super) fn closed_path(&self, r: usize) -> InstancePath {
+        let path = self.filter_path(r);
+        match &self.closed {
+            Some(closed) => closed.correct(r, &path),
+            None => path,
+        }
+    }
+
+    /// Every encounter between two robots whose paths have a scan near its time (in
+    /// the observers' log order), as a relation between those scans: the observer's motion from its scan to the
+    /// encounter, the measurement, and the observed robot's motion from the
+    /// encounter to its scan.
+    pub(super) fn encounter_relations(&self, paths: &[InstancePath]) -> Vec<Relation> {
+        let (sxy, sth) = (self.spec.detector_sigma_xy_m, self.spec.detector_sigma_theta_rad);
+        if !(sxy > 0.0 && sth > 0.0) {
+            return Vec::new();
+        }
+        let tolerance = self.config.team.join_time_s + self.config.team.stationary_update_s;
+        let nearest = |r: usize, t: f64| -> Option<usize> {
+            let robot = &self.robots[r];
+            let path = &paths[r];
+            let k = path.partition_point(|x| robot.stamps[x.0 as usize] < t);
+            [k.checked_sub(1), (k < path.len()).then_some(k)]
+                .into_iter()
+                .flatten()
+                .min_by(|&a, &b| {
+                    let d = |j: usize| (robot.stamps[path[j].0 as usize] - t).abs();
+                    d(a).total_cmp(&d(b))
+                })
+                .filter(|&j| (robot.stamps[path[j].0 as usize] - t).abs() <= tolerance)
+        };
+        // In the observers' log order, whichever order they were read in (a node's
+        // pushes or a whole log), so that the graph is the same.
+        let mut encounters: Vec<&Encounter> = self.encounters.iter().collect();
+        encounters.sort_by_key(|e| (e.observer, e.key));
+        encounters
+            .into_iter()
+            .filter_map(|e| {
+                let q = e.observed?;
+                let (ja, jb) = (nearest(e.observer, e.stamp_secs)?, nearest(q, e.stamp_secs)?);
+                let (observer, observed) = (&self.robots[e.observer], &self.robots[q]);
+                let (ia, ib) = (paths[e.observer][ja].0 as usize, paths[q][jb].0 as usize);
+                let to_t = observer.motion_poses[ia].between(&observer.motion_at(e.stamp_secs));
+                let from_t = observed.motion_at(e.stamp_secs).between(&observed.motion_poses[ib]);
+                Some(Relation {
+                    a: (e.observer, ja),
+                    b: (q, jb),
+                    z: to_t * e.pose * from_t,
+                    sigma_xy_m: sxy,
+                    sigma_theta_rad: sth,
+                })
             })
             .collect()
     }
