@@ -57,7 +57,9 @@ def _input_errors() -> tuple:
     from fleetslam.io import FormatError
     from fleetslam.viz.live import RerunMissing
 
-    return (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError, RerunMissing)
+    from fleetslam.net import ZenohMissing
+
+    return (_native.LogFormatError, _native.ConfigError, _native.TeamDataError, FormatError, RerunMissing, ZenohMissing)
 
 
 def _os_error(e: OSError) -> int:
@@ -90,31 +92,26 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
     bad = _bad_filter_options(args)
     if bad:
         return _error(bad)
-    try:
-        if args.log is None:
-            from fleetslam.datasets import write_room_log
+    if args.log is None:
+        from fleetslam.datasets import write_room_log
 
-            args.output.mkdir(parents=True, exist_ok=True)
-            args.log = args.output / "example.clf"
-            write_room_log(args.log)
-            if not args.quiet:
-                print(f"no LOG given: mapping the built-in example log {args.log}", file=sys.stderr)
-        overrides = {"filter": {"particles": particles, "seed": seed}}
-        if command == "lodo":
-            overrides = LODOMETRY_ONLY
-        config = load_config(args.config, overrides)
-        live = _live_view(args, f"fleetslam {command}")
-        result = run_map(
-            args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False),
-            scan_topic=getattr(args, "scan_topic", None), odom_topic=getattr(args, "odom_topic", None),
-            bag_out=getattr(args, "bag_out", None), live=live,
-        )
-        if live is not None:
-            live.close()
-    except _input_errors() as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+        args.output.mkdir(parents=True, exist_ok=True)
+        args.log = args.output / "example.clf"
+        write_room_log(args.log)
+        if not args.quiet:
+            print(f"no LOG given: mapping the built-in example log {args.log}", file=sys.stderr)
+    overrides = {"filter": {"particles": particles, "seed": seed}}
+    if command == "lodo":
+        overrides = LODOMETRY_ONLY
+    config = load_config(args.config, overrides)
+    live = _live_view(args, f"fleetslam {command}")
+    result = run_map(
+        args.log, args.output, config, progress=not args.quiet, command=command, drift_figure=getattr(args, "drift_figure", False),
+        scan_topic=getattr(args, "scan_topic", None), odom_topic=getattr(args, "odom_topic", None),
+        bag_out=getattr(args, "bag_out", None), live=live,
+    )
+    if live is not None:
+        live.close()
     if not args.quiet:
         t = result.summary["timings"]
         c = result.summary["counts"]
@@ -147,24 +144,19 @@ def _cmd_team(args: argparse.Namespace) -> int:
             return _error(topics.problem())
         if not is_bag(args.dir):
             return _error(f"{args.dir}: --scan-topic, --odom-topic and --detections-topic are for a team bag, not a folder")
-    try:
-        if is_bag(args.dir):
-            team = load_team_bag(args.dir, origin=args.origin, topics=topics)
-        else:
-            team = load_team(args.dir, origin=args.origin)
-        overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
-        config = load_config(args.config, overrides)
-        if not args.quiet and len(team.logs) == 1:
-            print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
-        live = _live_view(args, "fleetslam team")
-        result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out,
-                          live=live)
-        if live is not None:
-            live.close()
-    except _input_errors() as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+    if is_bag(args.dir):
+        team = load_team_bag(args.dir, origin=args.origin, topics=topics)
+    else:
+        team = load_team(args.dir, origin=args.origin)
+    overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
+    config = load_config(args.config, overrides)
+    if not args.quiet and len(team.logs) == 1:
+        print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
+    live = _live_view(args, "fleetslam team")
+    result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out,
+                      live=live)
+    if live is not None:
+        live.close()
     if not args.quiet:
         print_summary(result)
     return 130 if result.interrupted else 0
@@ -176,18 +168,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     bad = _bad_filter_options(args)
     if bad:
         return _error(bad)
-    try:
-        live = _live_view(args, "fleetslam demo")
-        report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
-        if live is not None:
-            live.close()
-    except _input_errors() as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    live = _live_view(args, "fleetslam demo")
+    report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
+    if live is not None:
+        live.close()
     print(f"demo written to {args.output}/: read {report} (figures: map.png, map_vs_truth.png, robot_maps.png, encounters.png)")
     return 0
 
@@ -201,14 +185,8 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 def _cmd_eval_relations(args: argparse.Namespace) -> int:
     from fleetslam.evaluation import evaluate_relations_files
-    from fleetslam.io import FormatError
 
-    try:
-        result = evaluate_relations_files(args.trajectory, args.relations, tolerance_secs=args.tolerance)
-    except FormatError as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+    result = evaluate_relations_files(args.trajectory, args.relations, tolerance_secs=args.tolerance)
     if args.json:
         out = result.to_dict()
         if args.by_span:
@@ -225,18 +203,12 @@ def _cmd_eval_relations(args: argparse.Namespace) -> int:
 
 def _cmd_eval_team(args: argparse.Namespace) -> int:
     from fleetslam.evaluation.team import EVAL_JSON, FIGURE_PNG, evaluate_team
-    from fleetslam.io import FormatError
 
     if not args.tolerance >= 0:
         return _error("--tolerance must be >= 0")
     if not args.delta > 0:
         return _error("--delta must be > 0")
-    try:
-        result = evaluate_team(args.outdir, args.truthdir, tolerance_secs=args.tolerance, delta_secs=args.delta)
-    except FormatError as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+    result = evaluate_team(args.outdir, args.truthdir, tolerance_secs=args.tolerance, delta_secs=args.delta)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
@@ -249,8 +221,6 @@ def _cmd_eval_team(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import math
 
-    from fleetslam import _native
-    from fleetslam.io import FormatError
     from fleetslam.simulate import simulate_team
 
     if args.robots is not None and not 1 <= args.robots <= 64:
@@ -262,15 +232,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     world = None if args.world == "generated" else Path(args.world)
     if world is not None and world.suffix.lower() not in (".yaml", ".yml", ".png"):
         return _error(f"--world must be 'generated', a map_server FILE.yaml or a FILE.png, not {args.world!r}")
-    try:
-        result = simulate_team(
-            args.output, world=world, robots=args.robots, duration_s=args.duration, seed=args.seed,
-            config=args.config, progress=not args.quiet,
-        )
-    except (_native.ConfigError, FormatError, ValueError) as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+    result = simulate_team(
+        args.output, world=world, robots=args.robots, duration_s=args.duration, seed=args.seed,
+        config=args.config, progress=not args.quiet,
+    )
     if not args.quiet:
         cross = result.first_cross_encounter_s
         print(
@@ -288,7 +253,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
     import math
 
     from fleetslam.config import load_config
-    from fleetslam.net.node import Node, NodeOptions, ZenohMissing
+    from fleetslam.net.node import Node, NodeOptions
     from fleetslam.net.source import ReplaySource
     from fleetslam.net.wire import check_name
 
@@ -307,26 +272,21 @@ def _cmd_node(args: argparse.Namespace) -> int:
         bad = bad or f"{args.source}: no such file or folder (--source)"
     if bad:
         return _error(bad)
-    try:
-        config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
-        opts = NodeOptions(
-            robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
-            connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
-            publish_period_s=args.publish_period, fsync_interval_s=args.fsync_interval, cycle_budget_s=args.cycle_budget,
-            loops_period_s=args.loops_period, max_lag_s=args.max_lag, linger_s=args.linger, bag_out=args.bag_out,
-        )
-        args.data.mkdir(parents=True, exist_ok=True)
-        source = None
-        if args.source is not None:
-            from fleetslam.config import parse_toml
+    config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
+    opts = NodeOptions(
+        robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
+        connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
+        publish_period_s=args.publish_period, fsync_interval_s=args.fsync_interval, cycle_budget_s=args.cycle_budget,
+        loops_period_s=args.loops_period, max_lag_s=args.max_lag, linger_s=args.linger, bag_out=args.bag_out,
+    )
+    args.data.mkdir(parents=True, exist_ok=True)
+    source = None
+    if args.source is not None:
+        from fleetslam.config import parse_toml
 
-            source = ReplaySource(args.source, args.robot, args.rate, laser_id=int(parse_laser(config)),
-                                  scan_odometry=parse_toml(config)["input"]["scan_odometry"])
-        node = Node(opts, source)
-    except _input_errors() + (ZenohMissing,) as e:
-        return _error(str(e))
-    except OSError as e:
-        return _os_error(e)
+        source = ReplaySource(args.source, args.robot, args.rate, laser_id=int(parse_laser(config)),
+                              scan_odometry=parse_toml(config)["input"]["scan_odometry"])
+    node = Node(opts, source)
     if not args.quiet:
         print(f"node {args.robot} of team {args.team}: robots {', '.join(node.robots)}; data in {args.data}/", file=sys.stderr)
     return node.run()
@@ -467,12 +427,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     from fleetslam import _native
 
+    # Every command's errors, handled here once: the input's fault is one line and exit 2.
     try:
         return args.func(args)
     except _native.InternalError as e:
         # A bug in the engine, caught at the boundary: one line naming the input.
         print(f"fleetslam: internal error: {e}", file=sys.stderr)
         return EXIT_INTERNAL
+    except OSError as e:
+        return _os_error(e)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if isinstance(e, _input_errors()):
+            return _error(str(e))
+        raise
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 
 from fleetslam import _native
-from fleetslam.io import read_map, write_map, write_tum
+from fleetslam.io import FormatError, read_map, write_map, write_tum
 from fleetslam.io.mapfiles import read_image
 from fleetslam.pipeline import progress_bar
 
@@ -69,7 +69,7 @@ def load_world(path: PathLike, resolution_m: float = IMAGE_RESOLUTION_M) -> Tupl
         if alpha is not None:
             occupied |= alpha <= 0.0
         return np.ascontiguousarray(occupied[::-1], dtype=np.uint8), float(resolution_m), (0.0, 0.0)
-    raise ValueError(f"{path}: a world is a map_server .yaml or a .png image, not {suffix or 'a file without a suffix'}")
+    raise FormatError(path, f"a world is a map_server .yaml or a .png image, not {suffix or 'a file without a suffix'}")
 
 
 def simulate_team(

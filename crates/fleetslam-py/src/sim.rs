@@ -20,7 +20,8 @@ fn to_py_err(e: SimError) -> PyErr {
     match e {
         SimError::Config(e) => ConfigError::new_err(e.to_string()),
         SimError::Io { .. } => PyOSError::new_err(e.to_string()),
-        e => PyValueError::new_err(e.to_string()),
+        // A world that cannot be used, or a team that does not fit in it: the input's fault.
+        e @ (SimError::World(_) | SimError::Setup(_)) => ConfigError::new_err(e.to_string()),
     }
 }
 
@@ -71,7 +72,7 @@ impl PySimulation {
                 let a = cells.as_array();
                 let (h, w) = (a.shape()[0], a.shape()[1]);
                 let cells: Vec<bool> = a.iter().map(|&v| v != 0).collect();
-                Some(World::from_occupancy(w, h, cells, resolution_m, origin).map_err(|e| PyValueError::new_err(e.to_string()))?)
+                Some(World::from_occupancy(w, h, cells, resolution_m, origin).map_err(|e| ConfigError::new_err(e.to_string()))?)
             }
         };
         let inner = Simulation::new(config, world).map_err(to_py_err)?;

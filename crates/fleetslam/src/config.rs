@@ -442,9 +442,7 @@ pub struct RefineConfig {
     /// Whether acausal instances climb too. Off: an acausal instance drives backwards
     /// with its laser facing the way the robot went, so each of its scans reaches
     /// past the edge of what its later scans mapped, and the climb pulls it towards
-    /// the mapped side. Measured on Fig. 8's team (seeds 1-6, virtual mode, 15
-    /// particles): with acausal climbs the backward paths came out 2% short and the
-    /// ATE was 0.074-0.176 m; without, 0.014-0.071 m (no refinement: 0.025-0.108 m).
+    /// the mapped side (measured: docs/design/engine.md).
     pub acausal: bool,
 }
 

@@ -10,6 +10,10 @@ import socket
 from typing import List
 
 
+class ZenohMissing(ImportError):
+    """eclipse-zenoh is not installed (`fleetslam node` needs it)."""
+
+
 def free_loopback_ports(n: int) -> List[int]:
     """`n` TCP ports free on 127.0.0.1 just now, for a team of nodes on one machine
     (`--listen tcp/127.0.0.1:PORT`); the tests and the load bench use it."""

@@ -44,7 +44,7 @@ import numpy as np
 from fleetslam import __version__, _native
 from fleetslam.config import parse_toml
 from fleetslam.io import FormatError
-from fleetslam.net import wire
+from fleetslam.net import ZenohMissing, wire
 from fleetslam.net.store import RobotLog
 from fleetslam.results import (log_odds_to_probability, peak_rss_bytes, write_config, write_encounters, write_mapper_map,
                                write_run_json, write_team_trajectories)
@@ -55,10 +55,6 @@ STEP_EVENTS = 10
 QUERY_TIMEOUT_S = 2.0
 #: The node's own files inside DIR (DIR itself stays a team dataset).
 NODE_DIR = "node"
-
-
-class ZenohMissing(ImportError):
-    pass
 
 
 def _zenoh():

@@ -44,18 +44,15 @@ pub struct LodometryConfig {
     pub field_margin_m: f64,
 
     // --- The brute-force (correlative) search around the predicted pose ---
-    /// Half-width of the translation window (each axis) when odometry predicts.
-    /// Wide enough for ACES's fast start (0.15 m / 0.12 rad there cost the full
-    /// SLAM 0.095 m of relation error against 0.059 m), at ~0.7 ms per scan.
+    /// Half-width of the translation window (each axis) when odometry predicts:
+    /// wide enough for a fast start (measured: docs/design/engine.md).
     pub search_window_m: f64,
     /// Half-width of the heading window when odometry predicts.
     pub search_window_rad: f64,
     /// When odometry predicts, the search first tries only the headings within this
     /// of the prediction, and the whole `search_window_rad` only when that search's
     /// best pose lies on its border or fits below `retry_below_quality` (0: the whole
-    /// window at once). At 0.12 the lodometry of Intel and ACES is the same pose for
-    /// pose, Freiburg 079's and MIT CSAIL's within 2 cm at 0.1% and 4% of their
-    /// scans (same relation errors), in 38% less time.
+    /// window at once). The default and what it costs in accuracy: docs/design/engine.md.
     pub first_window_rad: f64,
     /// Wider windows for logs without odometry (constant-velocity prediction).
     pub no_odometry_window_m: f64,
