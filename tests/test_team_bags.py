@@ -140,7 +140,7 @@ def test_team_bag_topic_names_can_be_given(tmp_path):
     team = write_team(tmp_path / "room")
     names = TeamTopics(scan="/fleet/{robot}/front_scan", odom="/fleet/{robot}/wheel_odom", detections="/seen/{robot}")
     bag = write_team_bag(team, tmp_path / "renamed.mcap", topics=names)
-    logs = read_team_bag(bag, names)
+    logs = read_team_bag(bag, topics=names)
     assert [(n, logs[n].scan_count, logs[n].detection_count) for n in sorted(logs)] == [("a", SCANS, 1), ("b", SCANS, 0)]
     args = ["--particles", "8", "--seed", "3", "-q"]
     flags = ["--scan-topic", names.scan, "--odom-topic", names.odom, "--detections-topic", names.detections]

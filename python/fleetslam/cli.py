@@ -169,7 +169,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if bad:
         return _error(bad)
     live = _live_view(args, "fleetslam demo")
-    report = run_demo(args.output, args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
+    report = run_demo(args.output, config_path=args.config, particles=args.particles, seed=args.seed, progress=not args.quiet, live=live)
     if live is not None:
         live.close()
     print(f"demo written to {args.output}/: read {report} (figures: map.png, map_vs_truth.png, robot_maps.png, encounters.png)")

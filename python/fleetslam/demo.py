@@ -33,7 +33,7 @@ def _m(v: Optional[float]) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f} m"
 
 
-def run_demo(outdir: Path, config_path: Optional[Path] = None, particles: Optional[int] = None,
+def run_demo(outdir: Path, *, config_path: Optional[Path] = None, particles: Optional[int] = None,
              seed: Optional[int] = None, progress: bool = True, duration_s: float = DEMO_DURATION_S,
              live=None) -> Path:
     """Runs the demo into `outdir`; returns the report's path. `live`: a LiveView

@@ -70,6 +70,7 @@ def run_map(
     log_path: Path,
     outdir: Path,
     config_toml: str,
+    *,
     progress: bool = True,
     command: str = "map",
     drift_figure: bool = False,
@@ -86,7 +87,7 @@ def run_map(
     cpu_start = time.process_time()
 
     # Read the log and set up the filter.
-    log = read_input(log_path, scan_topic, odom_topic)
+    log = read_input(log_path, scan_topic=scan_topic, odom_topic=odom_topic)
     t_read = time.perf_counter()
     mapper = _native.Mapper(log, config_toml)
     config = parse_toml(mapper.config_toml)

@@ -74,6 +74,7 @@ def load_world(path: PathLike, resolution_m: float = IMAGE_RESOLUTION_M) -> Tupl
 
 def simulate_team(
     outdir: PathLike,
+    *,
     world: Optional[PathLike] = None,
     robots: Optional[int] = None,
     duration_s: Optional[float] = None,

@@ -67,7 +67,7 @@ class TeamDataset:
         }
 
 
-def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
+def load_team(folder: Path, *, origin: Optional[str] = None) -> TeamDataset:
     """Finds the logs of a team folder and reads its team.toml; raises FormatError
     naming the file (and field) on bad input."""
     folder = Path(folder)
@@ -86,13 +86,13 @@ def load_team(folder: Path, origin: Optional[str] = None) -> TeamDataset:
     return team
 
 
-def load_team_bag(bag: Path, origin: Optional[str] = None, topics=None) -> TeamDataset:
+def load_team_bag(bag: Path, *, origin: Optional[str] = None, topics=None) -> TeamDataset:
     """A team bag (see fleetslam.io.bags.read_team_bag; `topics`: its TeamTopics, if
     not the usual names) as a TeamDataset with its logs read; no team.toml: the
     defaults, and the first robot name as origin."""
     from fleetslam.io.bags import read_team_bag
 
-    logs = read_team_bag(bag, topics)
+    logs = read_team_bag(bag, topics=topics)
     names = sorted(logs)
     team = TeamDataset(folder=Path(bag), logs=[(n, Path(bag)) for n in names], origin=origin or names[0], preloaded=logs)
     if team.origin not in names:
@@ -166,6 +166,7 @@ def run_team(
     team: TeamDataset,
     outdir: Path,
     config_toml: str,
+    *,
     progress: bool = True,
     robot_maps: bool = False,
     bag_out: Optional[Path] = None,
@@ -369,7 +370,7 @@ def write_team_mcap(out: Path, mapper, reports, prob, resolution_m, origin_xy) -
             continue
         paths[f"/{name}/path"] = (stamps, poses)
         transforms[f"{name}/odom"] = mapper.map_from_odom(r)
-    write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms)
+    write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms=transforms)
 
 
 def print_summary(result: MapResult, file=sys.stderr) -> None:

@@ -214,7 +214,7 @@ def evaluate_relations(
 
 
 def evaluate_relations_files(
-    traj_path: PathLike, relations_path: PathLike, tolerance_secs: float = 1e-3
+    traj_path: PathLike, relations_path: PathLike, *, tolerance_secs: float = 1e-3
 ) -> RelationResult:
     """:func:`evaluate_relations` on a TUM trajectory file and a relation file."""
     stamps_secs, poses = read_tum(traj_path)

@@ -356,6 +356,7 @@ def _rpe(truth: np.ndarray, estimate: np.ndarray, stamps: np.ndarray, delta_secs
 def evaluate_team(
     outdir: PathLike,
     truthdir: PathLike,
+    *,
     tolerance_secs: float = 1e-3,
     delta_secs: float = 1.0,
     write_outputs: bool = True,

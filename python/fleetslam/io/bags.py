@@ -149,7 +149,7 @@ def _mount(static: Dict[Tuple[str, str], list], laser_frame: str, base_frame: Op
     return base_from_laser
 
 
-def read_bag_arrays(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None) -> dict:
+def read_bag_arrays(path: PathLike, *, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None) -> dict:
     """The scans, odometry and laser mount of one robot in a bag, as arrays (the
     keyword arguments of ``_native.log_from_arrays``, less ``source``), with each
     scan's and odometry message's place in the bag's record order (``scan_lines``,
@@ -247,19 +247,19 @@ def _read(bag: Path, reader, scan_topic: Optional[str], odom_topic: Optional[str
     )
 
 
-def read_bag(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
+def read_bag(path: PathLike, *, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
     """One robot's bag as the engine's ``CarmenLog`` (the class ``read_carmen`` returns)."""
     from fleetslam import _native
 
-    return _native.log_from_arrays(os.fspath(path), **read_bag_arrays(path, scan_topic, odom_topic))
+    return _native.log_from_arrays(os.fspath(path), **read_bag_arrays(path, scan_topic=scan_topic, odom_topic=odom_topic))
 
 
-def read_input(path: PathLike, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
+def read_input(path: PathLike, *, scan_topic: Optional[str] = None, odom_topic: Optional[str] = None):
     """A CARMEN log or a ROS bag, by its suffix (or a bag folder's metadata.yaml)."""
     from fleetslam import _native
 
     if is_bag(path):
-        return read_bag(path, scan_topic, odom_topic)
+        return read_bag(path, scan_topic=scan_topic, odom_topic=odom_topic)
     if scan_topic is not None or odom_topic is not None:
         raise FormatError(path, "--scan-topic and --odom-topic apply to ROS bags (.bag, .mcap, .db3, or a bag folder)")
     return _native.read_carmen(path)
@@ -306,7 +306,7 @@ class TeamTopics:
         return None
 
 
-def read_team_bag(path: PathLike, topics: Optional[TeamTopics] = None) -> Dict[str, object]:
+def read_team_bag(path: PathLike, *, topics: Optional[TeamTopics] = None) -> Dict[str, object]:
     """A team bag as one ``CarmenLog`` per robot (name -> log). Without `topics`, the
     robots are the namespaces with a LaserScan topic: ``/<robot>/scan`` (the
     namespace's only LaserScan topic), ``/<robot>/odom`` (``nav_msgs/msg/Odometry``;
@@ -372,7 +372,7 @@ def read_team_bag(path: PathLike, topics: Optional[TeamTopics] = None) -> Dict[s
         reader.close()
 
 
-def write_team_bag(team_dir: PathLike, out_path: PathLike, topics: Optional[TeamTopics] = None) -> Path:
+def write_team_bag(team_dir: PathLike, out_path: PathLike, *, topics: Optional[TeamTopics] = None) -> Path:
     """Writes a team dataset folder (``<robot>.clf[.gz]`` logs, read by the engine's
     CARMEN reader: their front laser's scans, each with the odometry pose it carries,
     and their ROBOTSEEN lines) as a ROS 2 team bag in the convention
@@ -482,6 +482,7 @@ def write_results_mcap(
     resolution_m: float,
     origin_xy: Tuple[float, float],
     paths: Dict[str, Tuple[np.ndarray, np.ndarray]],
+    *,
     transforms: Optional[Dict[str, Tuple[float, float, float]]] = None,
 ) -> Path:
     """Writes a run's results as one ROS 2 MCAP file (CDR): the map as

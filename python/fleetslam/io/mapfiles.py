@@ -32,6 +32,7 @@ def write_map(
     prob: np.ndarray,
     resolution_m: float,
     origin_xy: Tuple[float, float],
+    *,
     occupied_thresh: float = 0.65,
     free_thresh: float = 0.196,
 ) -> Tuple[Path, Path]:

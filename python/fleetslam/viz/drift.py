@@ -21,6 +21,7 @@ def plot_drift(
     stamps_secs: np.ndarray,
     reference: np.ndarray,
     estimates: Dict[str, np.ndarray],
+    *,
     interval_secs: float = 2.0,
     title: str = "",
     dpi: int = 150,

@@ -76,6 +76,7 @@ def plot_map(
     prob: np.ndarray,
     resolution_m: float,
     origin_xy: Tuple[float, float],
+    *,
     paths: Sequence[MapPath] = (),
     title: Optional[str] = None,
     dpi: int = 150,
