@@ -136,37 +136,42 @@ impl ParticleFilter {
         let (translation_std_m, rotation_std_rad) = motion_model.noise_std(&increment);
         let prior = Prior { translation_std_m, rotation_std_rad };
 
-        // Predict (A or Ā, then the scan-matching refinement where it is on) and
-        // weigh (S against the particle's own map, before M sees the scan). Acausal
-        // instances climb only with `[refine] acausal`: see `RefineConfig::acausal`.
+        // Acausal instances climb only with `[refine] acausal`: see `RefineConfig::acausal`.
         let climbs = refine.enabled && (refine.acausal || !matches!(motion, Motion::Reverse(_)));
         let no_climb = RefineConfig { enabled: false, ..refine.clone() };
         let refine = if climbs { refine } else { &no_climb };
         if climbs {
             self.stats.refined_updates += 1;
         }
-        // Then, in the same pass, the map update M and the path: the particle's tiles
-        // are still in cache from S. (The resampling afterwards copies the updated
-        // maps and paths: each child gets what updating it after the copy would give.)
+        // One pass over the particles, the paper's update in order; M and the path come
+        // in the same pass as S, while the particle's tiles are still in cache. (The
+        // resampling afterwards copies the updated maps and paths: each child gets what
+        // updating it after the copy would give.)
         let grid = &self.grid;
         for_each_particle(&mut self.particles, self.parallel, |i, p| {
             let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
             let mut rng = stream(seed, step, i as u64);
+            // A (a causal instance) or Ā (an acausal one, back in time): the drawn pose.
             let drawn = match motion {
                 Motion::Stay => before,
                 Motion::Forward(u) => motion_model.sample_forward(&before, &u, &mut rng),
                 Motion::Reverse(u) => motion_model.sample_reverse(&before, &u, &mut rng),
             };
+            // The teammate mask: beams ending on another instance of this particle dropped.
             let masked = teammates.mask(&p.instances, instance, &drawn, scan);
+            // The optional climb (`[refine]`), then S against the particle's own map: the weight.
             let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
             p.log_weight += log_likelihood;
+            // M: the scan into the particle's map at its pose (masked anew if the climb moved it).
             let masked = if pose == drawn { masked } else { teammates.mask(&p.instances, instance, &pose, scan) };
             integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
+            // The path: the instance's pose and a node on its ancestry chain.
             let Some(robot) = p.instances.get_mut(instance) else { return };
             robot.pose = pose;
             robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
         });
 
+        // The resampling, when the weights have degenerated (effective sample size low).
         self.resample_if_degenerate(step);
     }
 
