@@ -113,8 +113,8 @@ impl TeamMapper {
     /// After `close_loops`, the closed poses.
     pub fn instance_paths(&self, r: usize) -> (InstancePath, InstancePath) {
         let (mut causal, mut acausal) = self.filter_instance_paths(r);
-        if self.closed.is_some() {
-            let closed = self.closed_path(r);
+        if let Some(closed) = &self.closed {
+            let closed = closed.correct(r, &in_scan_order(&causal, &acausal));
             for (i, pose) in causal.iter_mut().chain(acausal.iter_mut()) {
                 if let Ok(k) = closed.binary_search_by_key(i, |x| x.0) {
                     *pose = closed[k].1;
@@ -137,10 +137,7 @@ impl TeamMapper {
     /// Robot r's path on the best particle, both instances, in scan order.
     pub(super) fn filter_path(&self, r: usize) -> InstancePath {
         let (causal, acausal) = self.filter_instance_paths(r);
-        let mut path: InstancePath = acausal.into_iter().chain(causal).collect();
-        path.sort_by_key(|x| x.0);
-        path.dedup_by_key(|x| x.0);
-        path
+        in_scan_order(&causal, &acausal)
     }
 
     /// The kept position of robot r's scan i, if it was kept.
@@ -201,4 +198,13 @@ impl TeamMapper {
             })
             .collect()
     }
+}
+
+/// A robot's two instance paths as one, in scan order (the acausal pose where both
+/// have the join scan).
+fn in_scan_order(causal: &[(u32, Pose2)], acausal: &[(u32, Pose2)]) -> InstancePath {
+    let mut path: InstancePath = acausal.iter().chain(causal).copied().collect();
+    path.sort_by_key(|x| x.0);
+    path.dedup_by_key(|x| x.0);
+    path
 }
