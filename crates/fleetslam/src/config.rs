@@ -253,6 +253,16 @@ pub enum MotionSource {
     Odometry,
 }
 
+impl MotionSource {
+    /// Whether the loop graph's motion edges follow this source rather than the
+    /// best particle's path. Lodometry's motion between two nodes, matched scan to
+    /// local map, is closer to the truth than the path's, which carries the motion
+    /// noise the particles were drawn with; raw odometry's is not.
+    pub fn steers_motion_edges(self) -> bool {
+        self == MotionSource::Lodometry
+    }
+}
+
 /// Which scans are read, which pose stream moves the robot between them, and
 /// overrides of what the input says about its laser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -492,7 +502,8 @@ pub struct LoopsConfig {
     /// A match's information is that of this many independent end points (its end
     /// points' errors are not independent).
     pub match_points: f64,
-    /// Standard deviation of the path's own motion between two nodes, per metre
+    /// Standard deviation of the motion edges (lodometry's, or the path's with raw
+    /// odometry) between two nodes, per metre
     /// travelled (and 0.01 m, 0.002 rad at least).
     pub sequence_sigma_m: f64,
     pub sequence_sigma_rad: f64,

@@ -5,9 +5,12 @@
 //! did; with tens of particles and a loop of a hundred metres it often has none
 //! within the sensor model's reach, and the path comes back a metre or so beside
 //! itself (ACES's outer loop, in every seed). Here the path's nodes, one per
-//! `keyframe_spacing_m` of travel, are tied to each other by the path's own motion,
-//! and each node that comes back near an earlier one (`max_distance_m`, after
-//! `min_separation_s` and `min_travel_m`) is matched, by the front end's
+//! `keyframe_spacing_m` of travel, are tied to each other by the front end's motion
+//! between them (lodometry's, matched scan to local map, is closer to the truth
+//! than the path's, which carries the motion noise the particles were drawn with;
+//! with raw odometry, by the path's own motion), and each node that comes back
+//! near an earlier one (`max_distance_m`, after `min_separation_s` and
+//! `min_travel_m`) is matched, by the front end's
 //! correlative search and point-to-line refinement, against the map the path drew
 //! around the earlier node. Every good match (`min_quality`) is an edge whose
 //! information is the match's own (small along a corridor); Gauss-Newton with a
@@ -37,6 +40,9 @@ use std::time::Instant;
 #[derive(Clone, Copy, Debug)]
 pub struct PathScan<'a> {
     pub world_from_robot: Pose2,
+    /// The front end's pose of the scan, where the motion edges follow it
+    /// (`MotionSource::steers_motion_edges`); None: they follow the path.
+    pub odom_from_robot: Option<Pose2>,
     pub stamp_secs: f64,
     /// End points in the robot frame (the front end's selection, `select_points`).
     pub points_in_robot: &'a [(f64, f64)],
@@ -185,7 +191,11 @@ pub fn close_team_loops(
         if chain_of[keys[k - 1]] != chain_of[keys[k]] {
             continue;
         }
-        let z = poses[keys[k - 1]].between(&poses[keys[k]]);
+        let (a, b) = (&path[keys[k - 1]], &path[keys[k]]);
+        let z = match (a.odom_from_robot, b.odom_from_robot) {
+            (Some(a), Some(b)) => a.between(&b),
+            _ => poses[keys[k - 1]].between(&poses[keys[k]]),
+        };
         let d = z.translation_norm();
         let sigma_t = 0.01 + config.sequence_sigma_m * d;
         let sigma_r = 0.002 + config.sequence_sigma_rad * d + 0.01 * z.theta.abs();
@@ -806,7 +816,12 @@ mod tests_support {
             .iter()
             .zip(scans)
             .enumerate()
-            .map(|(i, (&pose, points))| PathScan { world_from_robot: pose, stamp_secs: i as f64 * 0.1, points_in_robot: points })
+            .map(|(i, (&pose, points))| PathScan {
+                world_from_robot: pose,
+                odom_from_robot: None,
+                stamp_secs: i as f64 * 0.1,
+                points_in_robot: points,
+            })
             .collect()
     }
 }
@@ -855,6 +870,42 @@ mod tests {
         let (e0, e1) = (across(&drifted), across(&closed));
         assert!(e0.y.abs() > 0.1 && e0.theta.abs() > 0.04, "{e0:?}");
         assert!(e1.y.abs() < 0.03 && e1.theta.abs() < 0.01, "{e0:?} before, {e1:?} after");
+    }
+
+    #[test]
+    fn the_motion_edges_follow_the_front_end_where_it_is_given() {
+        // The path jumps 0.3 m sideways halfway round (a resampling of the filter
+        // onto a particle beside it); the front end's poses are the truth. The loops
+        // found where the path comes back tell the graph that the jump is wrong.
+        let walls = walls();
+        let truth = true_path();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        let jump = 280;
+        let jumped: Vec<Pose2> =
+            truth.iter().enumerate().map(|(i, p)| if i < jump { *p } else { Pose2::new(p.x, p.y + 0.3, p.theta) }).collect();
+        let config = LoopsConfig::default();
+        let worst_away_from_the_jump = |front_end: bool| {
+            let mut path = path_of(&jumped, &scans);
+            if front_end {
+                for (scan, pose) in path.iter_mut().zip(&truth) {
+                    scan.odom_from_robot = Some(*pose);
+                }
+            }
+            let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &config, false);
+            assert!(stats.loop_edges >= 3, "{stats:?}");
+            closed
+                .iter()
+                .zip(&truth)
+                .enumerate()
+                .filter(|(i, _)| i.abs_diff(jump) > 10)
+                .map(|(_, (c, t))| (c.x - t.x).hypot(c.y - t.y))
+                .fold(0.0f64, f64::max)
+        };
+        // Along the path's own motion the jump stays in the graph, spread over the
+        // ring; along the front end's, the path is put back onto the truth.
+        let (path_only, front_end) = (worst_away_from_the_jump(false), worst_away_from_the_jump(true));
+        assert!(path_only > 0.15, "{path_only:.3} m");
+        assert!(front_end < 0.05, "{front_end:.3} m with the front end, {path_only:.3} m without");
     }
 
     #[test]

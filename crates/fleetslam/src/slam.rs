@@ -261,6 +261,7 @@ impl SingleRobotMapper {
             .zip(&points)
             .map(|(&(tag, pose), points)| PathScan {
                 world_from_robot: pose,
+                odom_from_robot: self.config.input.motion.steers_motion_edges().then(|| self.motion_poses[tag as usize]),
                 stamp_secs: self.records[tag as usize].stamp_secs,
                 points_in_robot: points,
             })

@@ -53,6 +53,8 @@ pub struct LoopJob {
     /// Each robot's path on the best particle, in scan order.
     pub(super) paths: Vec<InstancePath>,
     pub(super) stamps: Vec<Vec<f64>>,
+    /// Each path scan's motion-source pose (lodometry or odometry).
+    pub(super) motions: Vec<Vec<Pose2>>,
     /// Each path scan as the filter took it (None: not a kept scan).
     pub(super) scans: Vec<Vec<Option<TakenScan>>>,
     pub(super) relations: Vec<Relation>,
@@ -99,6 +101,7 @@ impl LoopJob {
                 (0..self.paths[r].len())
                     .map(|k| PathScan {
                         world_from_robot: self.paths[r][k].1,
+                        odom_from_robot: c.input.motion.steers_motion_edges().then(|| self.motions[r][k]),
                         stamp_secs: self.stamps[r][k],
                         points_in_robot: &points[r][k],
                     })
@@ -204,6 +207,11 @@ impl TeamMapper {
             .enumerate()
             .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect())
             .collect();
+        let motions = paths
+            .iter()
+            .enumerate()
+            .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].motion_poses[i as usize]).collect())
+            .collect();
         let scans = paths
             .iter()
             .enumerate()
@@ -226,7 +234,16 @@ impl TeamMapper {
             })
             .collect();
         let relations = self.encounter_relations(&paths);
-        Some(LoopJob { paths, stamps, scans, relations, draws, updates: self.update_log.len(), config: self.config.clone() })
+        Some(LoopJob {
+            paths,
+            stamps,
+            motions,
+            scans,
+            relations,
+            draws,
+            updates: self.update_log.len(),
+            config: self.config.clone(),
+        })
     }
 
     /// Keeps a solved job (`closing.rs`, step 3): the trajectories, the transforms
