@@ -79,6 +79,11 @@ def test_run_json_and_config_describe_the_run(mapped: Path):
     assert 0 < run["counts"]["scans_used"] <= 240
     assert run["timings"]["real_time_factor"] > 0
     assert parse_toml((mapped / "config.toml").read_text()) == run["config"]
+    # The process's high-water mark at the end of each phase, in order.
+    phases = run["peak_rss_bytes_by_phase"]
+    assert list(phases) == ["read", "filter", "loop_closing", "drawing", "writing"]
+    marks = list(phases.values()) + [run["peak_rss_bytes"]]
+    assert marks[0] > 0 and marks == sorted(marks)
 
 
 def test_same_seed_same_output_other_seed_other_output(room_log, mapped: Path, tmp_path: Path):

@@ -71,6 +71,7 @@ def test_virtual_mode_maps_all_of_b_and_writes_every_output(team_dir: Path, tmp_
         assert (out / name).stat().st_size > 0, name
     run = json.loads((out / "run.json").read_text())
     assert run["command"] == "team" and run["mode"] == "virtual" and run["origin"] == "a"
+    assert list(run["peak_rss_bytes_by_phase"]) == ["read", "filter", "loop_closing", "drawing", "writing"]
     b = run["robots"]["b"]
     assert b["joined"] and b["via"] == "causal" and b["joined_by"] == "a"
     assert b["scans_in_map"] == b["scans"] == SCANS

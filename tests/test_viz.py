@@ -81,3 +81,36 @@ def test_nice_length(target, length):
 def test_bad_path_shape(tmp_path):
     with pytest.raises(ValueError):
         plot_map(tmp_path / "x.png", _room(), 0.05, (0, 0), paths=[MapPath("p", np.zeros((5, 3)))])
+
+
+def test_a_map_wider_than_the_picture_is_drawn_a_block_per_pixel_with_its_walls(tmp_path):
+    import matplotlib.image
+
+    # 600 m of corridor at 0.05 m: 12000 cells across, several per pixel. Its two
+    # walls are one cell thick, and would fade to grey in a plain average.
+    prob = np.full((200, 12000), np.nan, dtype=np.float32)
+    prob[60:140] = 0.05
+    prob[60] = prob[139] = 0.95
+    png = plot_map(tmp_path / "long.png", prob, 0.05, (0.0, 0.0), dpi=100)
+    grey = matplotlib.image.imread(png)[..., :3].mean(axis=2)
+    black_rows = np.flatnonzero((grey < 0.1).sum(axis=1) > 0.5 * grey.shape[1])
+    assert len(black_rows) >= 2, "both walls drawn across the whole picture"
+    assert (grey > 0.97).sum() > 1000, "the corridor's free cells are white"
+
+
+def test_block_colours():
+    from fleetslam.viz.maps import UNKNOWN_RGB, block_mean_rgb
+
+    prob = np.array([[0.0, np.nan, 0.0, 0.0], [np.nan, np.nan, 0.0, 0.9]], dtype=np.float32)
+    rgb = block_mean_rgb(prob, 2)
+    assert rgb.shape == (1, 2, 3)
+    # A quarter free (white), three quarters unknown: the box filter's colour.
+    assert np.allclose(rgb[0, 0], 0.25 * 1.0 + 0.75 * np.array(UNKNOWN_RGB), atol=1e-6)
+    assert rgb[0, 1].tolist() == [0.0, 0.0, 0.0], "a block with an occupied cell is black"
+    # Where no block has an occupied cell, it is the plain mean of map_rgb.
+    rng = np.random.default_rng(3)
+    free = rng.uniform(0.0, 0.6, (9, 10)).astype(np.float32)
+    free[rng.uniform(size=free.shape) < 0.3] = np.nan
+    padded = np.full((9, 12), np.nan, dtype=np.float32)
+    padded[:, :10] = free
+    assert np.allclose(block_mean_rgb(free, 3), map_rgb(padded).reshape(3, 3, 4, 3, 3).mean(axis=(1, 3)), atol=1e-6)

@@ -89,6 +89,7 @@ def run_map(
     # Read the log and set up the filter.
     log = read_input(log_path, scan_topic=scan_topic, odom_topic=odom_topic)
     t_read = time.perf_counter()
+    rss = {"read": peak_rss_bytes()}
     mapper = _native.Mapper(log, config_toml)
     config = parse_toml(mapper.config_toml)
 
@@ -110,6 +111,7 @@ def run_map(
         interrupted = True
     finally:
         bar.close()
+    rss["filter"] = peak_rss_bytes()
     # Close the path's loops (`[loops]`), on what was read even after Ctrl-C.
     loops = None
     try:
@@ -121,11 +123,13 @@ def run_map(
     except KeyboardInterrupt:
         interrupted = True
     t_mapped = time.perf_counter()
+    rss["loop_closing"] = peak_rss_bytes()
 
     # Write what the filter holds: trajectory, map, picture.
     stamps, poses = mapper.trajectory()
     write_tum(outdir / "trajectory.tum", stamps, poses)
     prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
+    rss["drawing"] = peak_rss_bytes()
     plot_map(
         outdir / "map.png",
         prob,
@@ -149,6 +153,7 @@ def run_map(
         plot_drift(outdir / "drift.png", stamps, poses, estimates, title=f"{Path(log_path).name}: drift against the SLAM result")
         outputs.append("drift.png")
     t_written = time.perf_counter()
+    rss["writing"] = peak_rss_bytes()
 
     stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
@@ -175,6 +180,7 @@ def run_map(
         "lodometry": front_end,
         "loops": loops,
         "peak_rss_bytes": peak_rss_bytes(),
+        "peak_rss_bytes_by_phase": rss,
         "outputs": outputs,
     }
     write_run_json(outdir / "run.json", summary)

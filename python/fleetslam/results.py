@@ -21,8 +21,13 @@ ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instanc
 
 
 def log_odds_to_probability(log_odds: np.ndarray) -> np.ndarray:
-    """Occupancy probabilities; cells never observed (log-odds exactly 0) are NaN."""
-    prob = 1.0 / (1.0 + np.exp(-log_odds.astype(np.float64)))
+    """Occupancy probabilities (float32, as the grid's log-odds are); cells never
+    observed (log-odds exactly 0) are NaN."""
+    prob = np.negative(log_odds, dtype=np.float32)
+    with np.errstate(over="ignore"):  # exp of a large log-odds: inf, probability 0
+        np.exp(prob, out=prob)
+    prob += 1.0
+    np.reciprocal(prob, out=prob)
     prob[log_odds == 0.0] = np.nan
     return prob
 

@@ -181,6 +181,7 @@ def run_team(
     cpu_start = time.process_time()
     logs = [(name, team.preloaded[name] if team.preloaded is not None else _native.read_carmen(path)) for name, path in team.logs]
     t_read = time.perf_counter()
+    rss = {"read": peak_rss_bytes()}
     mapper = _native.TeamMapper(
         logs,
         team.origin,
@@ -207,6 +208,7 @@ def run_team(
         interrupted = True
     finally:
         bar.close()
+    rss["filter"] = peak_rss_bytes()
     # Close the whole team's loops in one pose graph (`[loops]`), on what was read
     # even after Ctrl-C.
     loops = None
@@ -219,6 +221,7 @@ def run_team(
     except KeyboardInterrupt:
         interrupted = True
     t_mapped = time.perf_counter()
+    rss["loop_closing"] = peak_rss_bytes()
 
     names = mapper.robot_names
     colors = robot_colors(names)
@@ -240,6 +243,7 @@ def run_team(
         spans[name] = _spans(stamps, split)
 
     prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
+    rss["drawing"] = peak_rss_bytes()
     joined = [r["name"] for r in reports if r["joined"]]
     plot_team_map(
         outdir / "map.png",
@@ -280,6 +284,7 @@ def run_team(
         plot_robot_maps(outdir / "robot_maps.png", own, title="each robot's own single-robot map", colors=colors)
         outputs += ["robot_maps/", "robot_maps.png"]
     t_written = time.perf_counter()
+    rss["writing"] = peak_rss_bytes()
 
     stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
@@ -332,6 +337,7 @@ def run_team(
         "lodometry": stats.get("lodometry"),
         "loops": loops,
         "peak_rss_bytes": peak_rss_bytes(),
+        "peak_rss_bytes_by_phase": rss,
         "outputs": outputs + ["run.json"],
     }
     write_run_json(outdir / "run.json", summary)

@@ -43,7 +43,9 @@ def write_map(
     as map_server's map_saver does. A ``.pgm``/``.yaml`` suffix on
     ``stem_path`` is dropped. Parent folders are created.
     """
-    prob = np.asarray(prob, dtype=np.float64)
+    prob = np.asarray(prob)
+    if not np.issubdtype(prob.dtype, np.floating):
+        prob = prob.astype(np.float64)
     if prob.ndim != 2 or prob.shape[0] == 0 or prob.shape[1] == 0:
         raise ValueError(f"prob must be a non-empty 2D array prob[iy, ix], got shape {prob.shape}")
     resolution_m = float(resolution_m)
@@ -62,10 +64,14 @@ def write_map(
     yaml_path = stem.parent / (stem.name + ".yaml")
     stem.parent.mkdir(parents=True, exist_ok=True)
 
+    # A band of rows at a time, compared in float64 whatever the input's type (a
+    # building's map has tens of millions of cells).
     pixels = np.full(prob.shape, UNKNOWN_PIXEL, dtype=np.uint8)
-    with np.errstate(invalid="ignore"):
-        pixels[prob <= free_thresh] = FREE_PIXEL
-        pixels[prob >= occupied_thresh] = OCCUPIED_PIXEL
+    for start in range(0, prob.shape[0], 1024):
+        band = prob[start : start + 1024].astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            pixels[start : start + 1024][band <= free_thresh] = FREE_PIXEL
+            pixels[start : start + 1024][band >= occupied_thresh] = OCCUPIED_PIXEL
     pixels = np.ascontiguousarray(pixels[::-1])  # top image row = highest y
     height, width = pixels.shape
     with open(pgm_path, "wb") as f:

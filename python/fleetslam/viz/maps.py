@@ -195,7 +195,17 @@ def draw_grid(
     iy1 = min(height, int(math.ceil((y_hi - origin_y) / resolution_m)))
     if ix1 <= ix0 or iy1 <= iy0:
         return
-    image = map_rgb(prob[iy0:iy1, ix0:ix1]) if rgb is None else rgb[iy0:iy1, ix0:ix1]
+    # A map of more cells across than the picture has pixels (a building's floor) is
+    # cut to about one cell per pixel first: the full grid would take gigabytes in
+    # the float RGB image and matplotlib's resampling, for no more detail.
+    step = max(1, int((ix1 - ix0) // max(pixels_across, 1.0)))
+    if step > 1:
+        ix1 = ix0 + -(-(ix1 - ix0) // step) * step
+        iy1 = iy0 + -(-(iy1 - iy0) // step) * step
+    if rgb is None:
+        image = map_rgb(prob[iy0:iy1, ix0:ix1]) if step == 1 else block_mean_rgb(prob[iy0:iy1, ix0:ix1], step)
+    else:
+        image = block_mean(rgb[iy0:iy1, ix0:ix1], step)
     # As 8-bit RGBA, matplotlib resamples the image in half the memory it takes for
     # a float RGB one (about 80 MB instead of 150 MB for Intel's map).
     image = np.concatenate(
@@ -215,6 +225,43 @@ def draw_grid(
         interpolation="nearest" if image.shape[1] <= pixels_across else "antialiased",
         zorder=0,
     )
+
+
+def _blocks(a: np.ndarray, step: int, fill) -> np.ndarray:
+    """``a`` (``(H, W)`` or ``(H, W, 3)``) padded with ``fill`` (a value, or a
+    colour) to whole ``step`` × ``step`` blocks, shaped ``(rows, step, cols, step, ...)``."""
+    height, width = a.shape[:2]
+    rows, cols = -(-height // step), -(-width // step)
+    padded = np.empty((rows * step, cols * step) + a.shape[2:], dtype=np.float32)
+    padded[...] = fill
+    padded[:height, :width] = a
+    return padded.reshape((rows, step, cols, step) + a.shape[2:])
+
+
+def block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
+    """:func:`map_rgb` of ``prob`` over ``step`` × ``step`` blocks, a band of rows
+    at a time, without the full-size float image: a block with an occupied cell is
+    black, so that walls stay drawn; any other is the mean colour of its cells (the
+    box filter of an antialiased picture). Cells past the grid's edge are unknown."""
+    band = step * max(1, 1024 // step)
+    return np.concatenate([_block_mean_rgb(prob[r : r + band], step) for r in range(0, prob.shape[0], band)], axis=0)
+
+
+def _block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
+    blocks = _blocks(prob, step, np.nan)
+    grey = np.clip((OCCUPIED_PROB - blocks) / (OCCUPIED_PROB - FREE_PROB), 0.0, 1.0)
+    known = ~np.isnan(grey)
+    known_share = known.mean(axis=(1, 3))
+    mean_known = np.where(known, grey, 0.0).sum(axis=(1, 3)) / np.maximum(known.sum(axis=(1, 3)), 1)
+    rgb = (known_share * mean_known)[:, :, None] + (1.0 - known_share)[:, :, None] * np.asarray(UNKNOWN_RGB, np.float32)
+    rgb[(blocks >= OCCUPIED_PROB).any(axis=(1, 3))] = 0.0
+    return rgb
+
+
+def block_mean(rgb: np.ndarray, step: int) -> np.ndarray:
+    """An ``(H, W, 3)`` image averaged over ``step`` × ``step`` blocks; past its
+    edge, the unknown colour."""
+    return _blocks(rgb, step, UNKNOWN_RGB).mean(axis=(1, 3))
 
 
 def draw_paths(ax, paths: Sequence[MapPath], path_arrays: Sequence[np.ndarray]) -> list:

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Dict, Mapping, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -224,6 +225,9 @@ def plot_encounter_diagram(
                 edgecolor=color, linewidth=0.6, zorder=1,
             )
 
+    # Each encounter a vertical line between its two robots, ends marked; drawn one
+    # collection per outcome (an hour's team has thousands of encounters).
+    segments: Dict[str, List[Tuple[Tuple[float, float], Tuple[float, float]]]] = {outcome: [] for outcome in OUTCOMES}
     for encounter in encounters:
         observer, observed = str(encounter["observer"]), str(encounter["observed"])
         outcome = str(encounter["outcome"])
@@ -233,14 +237,19 @@ def plot_encounter_diagram(
         if outcome not in OUTCOMES:
             raise ValueError(f"encounter at {encounter['stamp']}: outcome must be one of {OUTCOMES}, got {outcome!r}")
         x = float(encounter["stamp"]) - t0
-        ys = [row[observer], row[observed]]
+        segments[outcome].append(((x, row[observer]), (x, row[observed])))
+    for outcome, lines in segments.items():
+        if not lines:
+            continue
         joined = outcome == "joined"
-        style = {"joined": ("-", "black", 1.4), "ignored": ("-", "0.45", 0.8), "weighed": ("-", "#0072B2", 0.8),
-                 "unused": (":", "0.45", 0.8)}[outcome]
-        ax.plot([x, x], ys, style[0], color=style[1], linewidth=style[2], zorder=3)
-        ax.plot([x, x], ys, "o", markersize=7 if joined else 4,
+        style = {"joined": ("solid", "black", 1.4), "ignored": ("solid", "0.45", 0.8), "weighed": ("solid", "#0072B2", 0.8),
+                 "unused": ("dotted", "0.45", 0.8)}[outcome]
+        on_top = 0.5 if joined else 0.0  # the joins over the rest
+        ax.add_collection(LineCollection(lines, linestyles=style[0], colors=style[1], linewidths=style[2], zorder=3 + on_top))
+        ends = np.asarray(lines, dtype=float).reshape(-1, 2)
+        ax.plot(ends[:, 0], ends[:, 1], "o", markersize=7 if joined else 4,
                 markerfacecolor="0.35" if joined else "white", markeredgecolor=style[1],
-                markeredgewidth=0.9, linestyle="none", zorder=4)
+                markeredgewidth=0.9, linestyle="none", zorder=4 + on_top)
 
     ax.set_yticks([row[name] for name in names])
     ax.set_yticklabels(names)

@@ -3,7 +3,8 @@
 //! the filter goes on, `fleetslam team` one at the end (`TeamMapper::close_loops`).
 //!
 //! 1. `TeamMapper::loop_job` takes the snapshot: each robot's best-particle path
-//!    (both instances, in scan order) with the scans as the filter took them, the
+//!    (both instances, in scan order) with the scans as the filter took them and
+//!    their motion-source poses (the motion edges follow lodometry's), the
 //!    encounters as relations between path scans, and the filter's updates in order.
 //! 2. `LoopJob::run` closes the loops in one graph (`loops::close_team_loops`) and
 //!    draws the map with whole beams along the closed paths, in the filter's order.
