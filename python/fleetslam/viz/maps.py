@@ -261,6 +261,8 @@ def _block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
 def block_mean(rgb: np.ndarray, step: int) -> np.ndarray:
     """An ``(H, W, 3)`` image averaged over ``step`` × ``step`` blocks; past its
     edge, the unknown colour."""
+    if step <= 1:
+        return rgb
     return _blocks(rgb, step, UNKNOWN_RGB).mean(axis=(1, 3))
 
 
