@@ -43,11 +43,16 @@ def map_rgb(prob: np.ndarray) -> np.ndarray:
     (``p >= OCCUPIED_PROB``) black, a linear grey ramp between, unknown (NaN)
     light grey."""
     prob = np.asarray(prob, dtype=np.float32)
-    grey = np.clip((OCCUPIED_PROB - prob) / (OCCUPIED_PROB - FREE_PROB), 0.0, 1.0)
+    grey = _grey(prob)
     rgb = np.repeat(grey[:, :, None], 3, axis=2)
     unknown = np.isnan(prob)
     rgb[unknown] = UNKNOWN_RGB
     return rgb
+
+
+def _grey(prob: np.ndarray) -> np.ndarray:
+    """The grey level of each cell: 1 free, 0 occupied, the ramp between; NaN stays NaN."""
+    return np.clip((OCCUPIED_PROB - prob) / (OCCUPIED_PROB - FREE_PROB), 0.0, 1.0)
 
 
 def nice_length(target: float) -> float:
@@ -249,7 +254,7 @@ def block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
 
 def _block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
     blocks = _blocks(prob, step, np.nan)
-    grey = np.clip((OCCUPIED_PROB - blocks) / (OCCUPIED_PROB - FREE_PROB), 0.0, 1.0)
+    grey = _grey(blocks)
     known = ~np.isnan(grey)
     known_share = known.mean(axis=(1, 3))
     mean_known = np.where(known, grey, 0.0).sum(axis=(1, 3)) / np.maximum(known.sum(axis=(1, 3)), 1)
