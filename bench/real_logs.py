@@ -22,7 +22,7 @@ from fleetslam.cli import main as fleetslam_main
 from fleetslam.evaluation import evaluate_relations, evaluate_relations_files, load_relations
 
 DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
-LOGS = ["intel", "aces", "fr079", "mit-csail"]
+LOGS = ["intel", "aces", "fr079", "mit-csail", "fr-clinic"]
 
 
 def run(name: str, outdir: Path, extra: list) -> dict:
@@ -41,7 +41,7 @@ def run(name: str, outdir: Path, extra: list) -> dict:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--logs", nargs="+", default=LOGS, choices=LOGS + ["fr-clinic"])
+    p.add_argument("--logs", nargs="+", default=LOGS, choices=LOGS)
     p.add_argument("--particles", type=int)
     p.add_argument("--seeds", type=int, nargs="+", default=[None], metavar="SEED", help="one run per seed (results vary between seeds: compare over several)")
     p.add_argument("--config", type=Path)
@@ -57,7 +57,7 @@ def main() -> int:
     if args.config:
         extra += ["--config", str(args.config)]
     rows = []
-    print("| log | seed | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | loop edges / matches, s | peak RSS (MiB) |")
+    print("| log | seed | particles | translational error (m) | rotational error (°) | raw odometry (m) | relations | scans used | wall (s) | CPU (s) | real time × | front end ms/scan mean / max | filter update ms mean / p99 | loop edges (wide) / matches + wide, s | peak RSS (MiB) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, seed in itertools.product(args.logs, args.seeds):
         seed_args = ["--seed", str(seed)] if seed is not None else []
@@ -67,7 +67,7 @@ def main() -> int:
         fe = r["run"].get("lodometry")
         front = f"{fe['ms_per_scan_mean']:.2f} / {fe['ms_per_scan_max']:.1f}" if fe else "-"
         lc = r["run"].get("loops")
-        loops = f"{lc['loop_edges']} / {lc['matches_tried']}, {lc['secs']:.2f}" if lc else "-"
+        loops = f"{lc['loop_edges']} ({lc['wide_edges']} wide) / {lc['matches_tried']} + {lc['wide_matches_tried']}, {lc['secs']:.2f}" if lc else "-"
         print(
             f"| {name} | {r['run']['config']['filter']['seed']} | {r['run']['config']['filter']['particles']} "
             f"| {s['translation_mean_m']:.3f} ± {s['translation_std_m']:.3f} | {s['rotation_mean_deg']:.2f} ± {s['rotation_std_deg']:.2f} "

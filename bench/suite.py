@@ -15,9 +15,10 @@ Cases (the names are stable, scripts and JSON files refer to them):
 | team4-1h-100, team4-1h-500 | `fleetslam team` on a simulated 4-robot team of 3600 s (`fleetslam simulate --robots 4 --duration 3600 --seed 1`, simulated once into OUTDIR/data/) |
 | paper-team4-1h-500 | the paper's own workload: a 4-robot team of 3600 s whose robots go at most 0.20 m/s (the paper's top speed; `[robot] max_speed_mps = 0.2`, simulated once), mapped with `configs/paper.toml` (0.10 m cells, end points only, as the paper) and 500 particles; `--config` does not apply to it |
 | frontend | the front end alone on Intel: `fleetslam lodo intel.clf.gz` (ms per scan) |
+| fr-clinic-30 | `fleetslam map fr-clinic.clf.gz` at the defaults: the building-scale log (80 min, 400 × 250 m), with its relation error |
 
-The Intel cases need ../shared/datasets beside the checkout; without it they are
-reported as skipped. `--quick` maps the first 300 s of Intel and a 120 s team
+The Intel and fr-clinic cases need ../shared/datasets beside the checkout; without it
+they are reported as skipped. `--quick` maps the first 300 s of the logs and a 120 s team
 instead (same case names; the JSON says `"quick": true`).
 
 Each case runs `python -m fleetslam ...` in a fresh subprocess (of the Python that
@@ -98,8 +99,8 @@ class Case:
     name: str
     #: The fleetslam command: "map", "team" or "lodo".
     command: str
-    #: "intel" (the CARMEN log), "team4-1h" (the simulated team) or "paper-team4-1h"
-    #: (the same team at the paper's top speed).
+    #: "intel" or "fr-clinic" (the CARMEN logs), "team4-1h" (the simulated team) or
+    #: "paper-team4-1h" (the same team at the paper's top speed).
     data: str
     particles: Optional[int]
     what: str
@@ -117,7 +118,10 @@ CASES: List[Case] = [
          "the paper's workload: 4 robots at up to 0.20 m/s, 3600 s, 0.10 m end-point maps, 500 particles",
          REPO / "configs" / "paper.toml"),
     Case("frontend", "lodo", "intel", None, "the front end alone (lodometry) on Intel"),
+    Case("fr-clinic-30", "map", "fr-clinic", 30, "fr-clinic (Freiburg hospital, 80 min, 400 x 250 m), single robot, 30 particles"),
 ]
+#: The cases that map a real log, with its relations.
+LOG_DATA = ("intel", "fr-clinic")
 CASE_NAMES = [c.name for c in CASES]
 
 #: The flat metrics of a case: (key, label, unit, which way is better). compare.py
@@ -203,11 +207,11 @@ def simulate_team(folder: Path, secs: float, max_speed_mps: Optional[float] = No
 
 def case_input(case: Case, data_dir: Path, quick: bool) -> Tuple[Optional[Path], Optional[str]]:
     """The input a case maps, or (None, why it is skipped)."""
-    if case.data == "intel":
-        log = DATASETS / "intel.clf.gz"
+    if case.data in LOG_DATA:
+        log = DATASETS / f"{case.data}.clf.gz"
         if not log.exists():
-            return None, f"skipped: {log} is absent (the Intel cases need ../shared/datasets beside the checkout)"
-        return (truncate_log(log, data_dir / f"intel-first{QUICK_LOG_SECS:g}s.clf", QUICK_LOG_SECS) if quick else log), None
+            return None, f"skipped: {log} is absent (the {case.data} cases need ../shared/datasets beside the checkout)"
+        return (truncate_log(log, data_dir / f"{case.data}-first{QUICK_LOG_SECS:g}s.clf", QUICK_LOG_SECS) if quick else log), None
     secs = QUICK_TEAM_SECS if quick else TEAM_SECS
     if case.data == "paper-team4-1h":
         folder = data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{TEAM_SEED}-{PAPER_MAX_SPEED_MPS:g}mps"
@@ -321,8 +325,8 @@ def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs
     metrics["peak_rss_bytes"] = m.peak_rss_bytes
     result["run"] = {k: run.get(k) for k in ("fleetslam_version", "interrupted", "counts", "timings", "grid", "lodometry",
                                              "filter", "peak_rss_bytes", "encounters")}
-    if case.data == "intel" and (run_dir / "trajectory.tum").exists():
-        rel = relation_error(run_dir / "trajectory.tum", DATASETS / "intel.relations")
+    if case.data in LOG_DATA and (run_dir / "trajectory.tum").exists():
+        rel = relation_error(run_dir / "trajectory.tum", DATASETS / f"{case.data}.relations")
         result["relations"] = rel
         if rel is not None:
             metrics.update(relation_error_m=rel["translation_mean_m"], relation_error_deg=rel["rotation_mean_deg"],

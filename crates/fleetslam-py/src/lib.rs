@@ -66,10 +66,13 @@ pub(crate) fn loop_stats_dict<'py>(py: Python<'py>, l: &fleetslam::loops::LoopSt
     d.set_item("keyframes", l.keyframes)?;
     d.set_item("matches_tried", l.matches_tried)?;
     d.set_item("motion_edges", l.motion_edges)?;
+    d.set_item("shape_edges", l.shape_edges)?;
     d.set_item("loop_edges", l.loop_edges)?;
     d.set_item("cross_robot_edges", l.cross_robot_edges)?;
     d.set_item("encounter_edges", l.encounter_edges)?;
     d.set_item("rejected_encounters", l.rejected_encounters)?;
+    d.set_item("wide_matches_tried", l.wide_matches_tried)?;
+    d.set_item("wide_edges", l.wide_edges)?;
     d.set_item("secs", l.secs)?;
     Ok(d)
 }

@@ -161,6 +161,7 @@ impl Config {
             ("submap_span_m", self.loops.submap_span_m),
             ("sequence_sigma_m", self.loops.sequence_sigma_m),
             ("sequence_sigma_rad", self.loops.sequence_sigma_rad),
+            ("shape_edge_m", self.loops.shape_edge_m),
         ] {
             if !non_negative(v) {
                 return bad("loops", field, "must be a finite number >= 0");
@@ -189,6 +190,30 @@ impl Config {
         }
         if self.loops.passes > 10 {
             return bad("loops", "passes", "must be at most 10");
+        }
+        for (field, v) in [
+            ("wide_min_graph_m", self.loops.wide_min_graph_m),
+            ("shape_sigma_m", self.loops.shape_sigma_m),
+            ("shape_sigma_rad", self.loops.shape_sigma_rad),
+            ("wide_window_per_m", self.loops.wide_window_per_m),
+            ("wide_window_rad_per_m", self.loops.wide_window_rad_per_m),
+            ("wide_exclusion_m", self.loops.wide_exclusion_m),
+        ] {
+            if !non_negative(v) {
+                return bad("loops", field, "must be a finite number >= 0");
+            }
+        }
+        if !non_negative(self.loops.wide_max_window_m) || self.loops.wide_max_window_m > 100.0 {
+            return bad("loops", "wide_max_window_m", "must be in [0, 100] metres");
+        }
+        if !non_negative(self.loops.wide_max_window_rad) || self.loops.wide_max_window_rad > std::f64::consts::PI {
+            return bad("loops", "wide_max_window_rad", "must be in [0, pi] radians");
+        }
+        if !(self.loops.wide_margin >= 0.0 && self.loops.wide_margin < 1.0) {
+            return bad("loops", "wide_margin", "must be in [0, 1)");
+        }
+        if !(1..=20).contains(&self.loops.wide_verify) {
+            return bad("loops", "wide_verify", "must be in [1, 20]");
         }
         if let Err(message) = self.lodometry.validate() {
             return Err(ConfigError::Section { source_name: source_name.to_string(), section: "lodometry", message });
@@ -507,12 +532,35 @@ pub struct LoopsConfig {
     /// travelled (and 0.01 m, 0.002 rad at least).
     pub sequence_sigma_m: f64,
     pub sequence_sigma_rad: f64,
+    /// Where the motion edges follow the front end, an edge of the path's own pose
+    /// across every this much travel too (0: none), of these standard deviations
+    /// per metre travelled.
+    pub shape_edge_m: f64,
+    pub shape_sigma_m: f64,
+    pub shape_sigma_rad: f64,
     /// Gauss-Newton iterations per pass.
     pub iterations: u32,
     /// Rounds of matching and solving: each looks for loops on the path as the last
     /// left it, so a loop that came back too far off for the first is closed by the
     /// next (and a failed match is tried again).
     pub passes: u32,
+    /// The wide search, for loops that came back farther off than `max_distance_m`:
+    /// a node is matched against the map of every node within reach that the graph
+    /// ties to it only through more than `wide_min_graph_m` of travel. The reach and
+    /// the window grow with that travel (`wide_window_per_m`, `wide_window_rad_per_m`)
+    /// up to `wide_max_window_m` and `wide_max_window_rad`.
+    pub wide_search: bool,
+    pub wide_min_graph_m: f64,
+    pub wide_window_per_m: f64,
+    pub wide_window_rad_per_m: f64,
+    pub wide_max_window_m: f64,
+    pub wide_max_window_rad: f64,
+    /// A wide match counts only if no place `wide_exclusion_m` or more from it scores
+    /// within `wide_margin` (a fraction of its score) of it, and it is taken only
+    /// when `wide_verify` nodes in a row agree on where the path belongs.
+    pub wide_margin: f64,
+    pub wide_exclusion_m: f64,
+    pub wide_verify: u32,
 }
 
 impl Default for LoopsConfig {
@@ -531,8 +579,20 @@ impl Default for LoopsConfig {
             match_points: 20.0,
             sequence_sigma_m: 0.02,
             sequence_sigma_rad: 0.005,
+            shape_edge_m: 100.0,
+            shape_sigma_m: 0.005,
+            shape_sigma_rad: 0.0005,
             iterations: 10,
             passes: 2,
+            wide_search: true,
+            wide_min_graph_m: 25.0,
+            wide_window_per_m: 0.1,
+            wide_window_rad_per_m: 0.002,
+            wide_max_window_m: 30.0,
+            wide_max_window_rad: 0.5,
+            wide_margin: 0.1,
+            wide_exclusion_m: 1.0,
+            wide_verify: 3,
         }
     }
 }

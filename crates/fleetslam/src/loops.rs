@@ -30,7 +30,7 @@
 use crate::config::LoopsConfig;
 use crate::frontend::field::SurfaceField;
 use crate::frontend::lodometry::every_nth;
-use crate::frontend::matcher::{correlative_search, match_scan, normal_equations, SearchWindow};
+use crate::frontend::matcher::{branch_and_bound_search, correlative_search, match_scan, normal_equations, SearchWindow};
 use crate::frontend::LodometryConfig;
 use crate::geometry::{normalize_angle, Pose2};
 use rayon::prelude::*;
@@ -55,12 +55,18 @@ pub struct LoopStats {
     pub matches_tried: usize,
     /// Edges from each chain's own motion.
     pub motion_edges: usize,
+    /// Edges from the path's own shape (`shape_edge_m`).
+    pub shape_edges: usize,
     /// Loop edges within a robot.
     pub loop_edges: usize,
     /// Loop edges between two robots.
     pub cross_robot_edges: usize,
     /// Encounter edges (`Relation`s).
     pub encounter_edges: usize,
+    /// Nodes the wide search matched, and the loop edges it added (counted in
+    /// `loop_edges` and `cross_robot_edges` too).
+    pub wide_matches_tried: usize,
+    pub wide_edges: usize,
     /// Encounter edges the kernel left with less than a tenth of their weight: the
     /// map disagrees with them by more than 9 standard deviations.
     pub rejected_encounters: usize,
@@ -205,6 +211,34 @@ pub fn close_team_loops(
         info[2][2] = 1.0 / (sigma_r * sigma_r);
         sequence.push(Edge { a: k - 1, b: k, z, info, robust: false });
     }
+    let motion_edges = sequence.len();
+    // Shape edges: where the motion edges follow the front end, the path's own pose
+    // across every `shape_edge_m` of travel too. The front end is the better of the
+    // two over a step, the path over tens of metres (its particles' map holds it
+    // where the front end's heading drifts: 0.18 rad over 500 m of fr-clinic).
+    if config.shape_edge_m > 0.0 {
+        let mut anchor = 0;
+        for k in 1..keys.len() {
+            let (a, b) = (keys[anchor], keys[k]);
+            if chain_of[a] != chain_of[b] || path[a].odom_from_robot.is_none() || path[b].odom_from_robot.is_none() {
+                anchor = k;
+                continue;
+            }
+            let d = travel[b] - travel[a];
+            if d < config.shape_edge_m {
+                continue;
+            }
+            let (sigma_t, sigma_r) = (config.shape_sigma_m * d, config.shape_sigma_rad * d);
+            let mut info = ZERO3;
+            info[0][0] = 1.0 / (sigma_t * sigma_t);
+            info[1][1] = info[0][0];
+            info[2][2] = 1.0 / (sigma_r * sigma_r);
+            if info.iter().flatten().all(|v| v.is_finite()) {
+                sequence.push(Edge { a: anchor, b: k, z: poses[a].between(&poses[b]), info, robust: false });
+            }
+            anchor = k;
+        }
+    }
     // An encounter ties the nodes nearest its two scans, bridged to them along the
     // paths (a few tenths of a metre at most).
     let encounters: Vec<Edge> = relations
@@ -237,7 +271,66 @@ pub fn close_team_loops(
     let moved = |then: &Pose2, now: &Pose2| (then.x - now.x).hypot(then.y - now.y) > RETRY_AFTER_M;
     let cross = |ka: usize, kb: usize| usize::from(chain_of[keys[ka]] != chain_of[keys[kb]]);
     let mut solved = false;
-    for _ in 0..config.passes {
+    // Solves the graph from where `current` has it, and moves the path with it.
+    let solve = |current: &[Pose2], loops: &[Edge]| -> Vec<Pose2> {
+        let mut nodes: Vec<Pose2> = keys.iter().map(|&i| current[i]).collect();
+        let edges: Vec<Edge> = sequence.iter().chain(loops).chain(&encounters).copied().collect();
+        let held = held_nodes(keys.len(), &edges);
+        for _ in 0..config.iterations {
+            let Some(step) = gauss_newton_step(&nodes, &edges, &held) else { break };
+            let mut largest = 0.0f64;
+            for (node, dx) in nodes.iter_mut().zip(&step) {
+                *node = Pose2::new(node.x + dx[0], node.y + dx[1], node.theta + dx[2]);
+                largest = largest.max(dx[0].abs()).max(dx[1].abs()).max(dx[2].abs());
+            }
+            if largest < 1e-4 {
+                break;
+            }
+        }
+        move_with_nodes(&poses, &travel, &keys, &old, &nodes)
+    };
+    // Local passes until they find nothing more, then the wide search on from
+    // `cursor` for one verified group of matches; if the graph takes it, local
+    // passes again around the path so moved.
+    let mut passes_left = config.passes;
+    let mut cursor = 0;
+    loop {
+        if passes_left == 0 {
+            if !config.wide_search || cursor >= keys.len() {
+                break;
+            }
+            let graph: Vec<Edge> = sequence.iter().chain(&loops).chain(&encounters).copied().collect();
+            let wide = WideSearch { path, chain_of: &chain_of, poses: &current, travel: &travel, keys: &keys, lodometry, config };
+            let (group, next, tried) = wide.next_group(&graph, cursor, parallel);
+            stats.wide_matches_tried += tried;
+            cursor = next;
+            let Some(group) = group else { break };
+            // The group pulls the graph first without the kernel (which would give
+            // edges metres off no weight), then keeps its place with it.
+            let before = loops.len();
+            loops.extend(group.iter().map(|e| Edge { robust: false, ..*e }));
+            let pulled = solve(&current, &loops);
+            for e in &mut loops[before..] {
+                e.robust = true;
+            }
+            let moved_path = solve(&pulled, &loops);
+            let nodes: Vec<Pose2> = keys.iter().map(|&i| moved_path[i]).collect();
+            // The graph must agree with the group: a wrong place fights the loops
+            // and the motion, and is dropped.
+            if loops[before..].iter().any(|e| cauchy_weight(&nodes, e) < 0.1) {
+                loops.truncate(before);
+                continue;
+            }
+            for e in &loops[before..] {
+                linked[e.b][cross(e.a, e.b)] = true;
+            }
+            stats.wide_edges += group.len();
+            current = moved_path;
+            solved = true;
+            passes_left = config.passes;
+            continue;
+        }
+        passes_left -= 1;
         let candidates: Vec<(usize, usize)> = candidates(path, &chain_of, &current, &travel, &keys, config)
             .into_iter()
             .filter(|&(ka, kb)| {
@@ -249,7 +342,8 @@ pub fn close_team_loops(
             .collect();
         // (The encounters alone are worth one solve.)
         if candidates.is_empty() && (solved || encounters.is_empty()) {
-            break;
+            passes_left = 0;
+            continue;
         }
         let try_match = |&(ka, kb): &(usize, usize)| {
             let span = chain_span(&starts, chain_of[keys[ka]]);
@@ -276,26 +370,14 @@ pub fn close_team_loops(
             }
         }
         if loops.len() == before && (solved || encounters.is_empty()) {
-            break;
+            passes_left = 0;
+            continue;
         }
         solved = true;
-        let mut nodes: Vec<Pose2> = keys.iter().map(|&i| current[i]).collect();
-        let edges: Vec<Edge> = sequence.iter().chain(&loops).chain(&encounters).copied().collect();
-        let held = held_nodes(keys.len(), &edges);
-        for _ in 0..config.iterations {
-            let Some(step) = gauss_newton_step(&nodes, &edges, &held) else { break };
-            let mut largest = 0.0f64;
-            for (node, dx) in nodes.iter_mut().zip(&step) {
-                *node = Pose2::new(node.x + dx[0], node.y + dx[1], node.theta + dx[2]);
-                largest = largest.max(dx[0].abs()).max(dx[1].abs()).max(dx[2].abs());
-            }
-            if largest < 1e-4 {
-                break;
-            }
-        }
-        current = move_with_nodes(&poses, &travel, &keys, &old, &nodes);
+        current = solve(&current, &loops);
     }
-    stats.motion_edges = sequence.len();
+    stats.motion_edges = motion_edges;
+    stats.shape_edges = sequence.len() - motion_edges;
     stats.cross_robot_edges = loops.iter().filter(|e| cross(e.a, e.b) == 1).count();
     stats.loop_edges = loops.len() - stats.cross_robot_edges;
     stats.encounter_edges = encounters.len();
@@ -443,86 +525,346 @@ fn match_node(
     config: &LoopsConfig,
 ) -> Option<(Pose2, Mat3)> {
     let predicted = poses[b];
-    let points: Vec<(f64, f64)> = path[b].points_in_robot.iter().copied().filter(|p| p.0.hypot(p.1) <= MATCH_RANGE_M).collect();
-    if points.len() < lodometry.min_match_points {
-        return None;
-    }
+    let points = match_points(&path[b], lodometry)?;
     let search_points = every_nth(&points, SEARCH_POINTS);
     let chain = &travel[span.0..span.1];
     let from = span.0 + chain.partition_point(|&t| t < travel[a] - config.submap_span_m);
     let to = span.0 + chain.partition_point(|&t| t <= travel[a] + config.submap_span_m);
     let reach = MATCH_RANGE_M + config.window_m + 1.0;
     // Every SUBMAP_STEP-th scan of the span: neighbours overlap almost entirely.
-    let scans: Vec<Vec<(f64, f64)>> = (from..to)
-        .step_by(SUBMAP_STEP)
+    let scans = world_scans(path, poses, (from..to).step_by(SUBMAP_STEP), &predicted, reach);
+    // Priors as wide as the window: where the path has the node is in doubt, but
+    // of poses that fit alike (along a corridor) the nearest wins.
+    let mut search = lodometry.clone();
+    search.prior_translation_sigma_m = config.window_m.max(0.1);
+    search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
+    let window = SearchWindow { linear_m: config.window_m, angular_rad: config.window_rad };
+    let coarse = coarse_field(&scans, &predicted, window.linear_m, lodometry);
+    let coarse_search = LodometryConfig { search_angle_step_rad: COARSE_ANGLE_STEP_RAD, ..search.clone() };
+    let (found, _, at_edge) = correlative_search(&coarse, &search_points, &predicted, window, &coarse_search);
+    if at_edge {
+        return None;
+    }
+    let (matched, hessian) = fine_match(&scans, &points, &search_points, &found, &search, lodometry, config)?;
+    Some((poses[a].between(&matched), edge_info(&hessian, poses[a].theta, config.match_points / points.len() as f64)))
+}
+
+/// The scan's end points a loop match uses (those within MATCH_RANGE_M), if enough.
+fn match_points(scan: &PathScan, lodometry: &LodometryConfig) -> Option<Vec<(f64, f64)>> {
+    let points: Vec<(f64, f64)> = scan.points_in_robot.iter().copied().filter(|p| p.0.hypot(p.1) <= MATCH_RANGE_M).collect();
+    (points.len() >= lodometry.min_match_points).then_some(points)
+}
+
+/// The end points of scans `indices` in the world frame (at `poses`), those within
+/// `reach` of `centre` on either axis.
+fn world_scans(
+    path: &[PathScan],
+    poses: &[Pose2],
+    indices: impl Iterator<Item = usize>,
+    centre: &Pose2,
+    reach: f64,
+) -> Vec<Vec<(f64, f64)>> {
+    indices
         .map(|i| {
             let to_world = poses[i].transform();
             path[i]
                 .points_in_robot
                 .iter()
                 .map(|&(x, y)| to_world.apply(x, y))
-                .filter(|&(x, y)| (x - predicted.x).abs() <= reach && (y - predicted.y).abs() <= reach)
+                .filter(|&(x, y)| (x - centre.x).abs() <= reach && (y - centre.y).abs() <= reach)
                 .collect()
         })
-        .collect();
-    let bounds = |points: &mut dyn Iterator<Item = (f64, f64)>| {
-        points.fold((predicted.x, predicted.y, predicted.x, predicted.y), |(x0, y0, x1, y1), (x, y)| {
-            (x0.min(x), y0.min(y), x1.max(x), y1.max(y))
-        })
-    };
-    // A field over `area` and `pad` around it, drawn with the span's points there.
-    let draw = |resolution_m: f64, max_distance_m: f64, sigma_m: f64, area: (f64, f64, f64, f64), pad: f64| {
-        let (x0, y0, x1, y1) = (area.0 - pad, area.1 - pad, area.2 + pad, area.3 + pad);
-        let mut field = SurfaceField::new(resolution_m, max_distance_m, sigma_m);
-        field.reset(x0, y0, x1, y1);
-        let inside = |&(x, y): &(f64, f64)| x >= x0 && x <= x1 && y >= y0 && y <= y1;
-        for scan in &scans {
-            let kept: Vec<(f64, f64)> = scan.iter().copied().filter(inside).collect();
-            field.stamp_polyline(&kept, lodometry.segment_max_gap_m);
-        }
-        field
-    };
-    // Priors as wide as the window: where the path has the node is in doubt, but
-    // of poses that fit alike (along a corridor) the nearest wins.
-    let mut search = lodometry.clone();
-    search.prior_translation_sigma_m = config.window_m.max(0.1);
-    search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
-    // The search reads each end point's whole window: room for it around the map.
-    let area = bounds(&mut scans.iter().flatten().copied());
-    let coarse_distance = 2.0 * COARSE_RESOLUTION_M;
-    let pad = config.window_m + coarse_distance + COARSE_RESOLUTION_M;
-    let coarse = draw(COARSE_RESOLUTION_M, coarse_distance, COARSE_RESOLUTION_M, area, pad);
-    let window = SearchWindow { linear_m: config.window_m, angular_rad: config.window_rad };
-    let coarse_search = LodometryConfig { search_angle_step_rad: COARSE_ANGLE_STEP_RAD, ..search.clone() };
-    let (found, _, at_edge) = correlative_search(&coarse, &search_points, &predicted, window, &coarse_search);
-    if at_edge {
-        return None;
+        .collect()
+}
+
+/// The bounds of some points and of `around`.
+fn bounds(points: &mut dyn Iterator<Item = (f64, f64)>, around: &Pose2) -> (f64, f64, f64, f64) {
+    points.fold((around.x, around.y, around.x, around.y), |(x0, y0, x1, y1), (x, y)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y)))
+}
+
+/// A field over `area` and `pad` around it, drawn with the scans' points there.
+fn draw_field(
+    scans: &[Vec<(f64, f64)>],
+    resolution_m: f64,
+    max_distance_m: f64,
+    sigma_m: f64,
+    area: (f64, f64, f64, f64),
+    pad: f64,
+    max_gap_m: f64,
+) -> SurfaceField {
+    let (x0, y0, x1, y1) = (area.0 - pad, area.1 - pad, area.2 + pad, area.3 + pad);
+    let mut field = SurfaceField::new(resolution_m, max_distance_m, sigma_m);
+    field.reset(x0, y0, x1, y1);
+    let inside = |&(x, y): &(f64, f64)| x >= x0 && x <= x1 && y >= y0 && y <= y1;
+    for scan in scans {
+        let kept: Vec<(f64, f64)> = scan.iter().copied().filter(inside).collect();
+        field.stamp_polyline(&kept, max_gap_m);
     }
-    // The fine field only where the scan's end points fall near the coarse pose.
+    field
+}
+
+/// The coarse search's field over the scans, with room around them for every end
+/// point's window (`window_m`).
+fn coarse_field(scans: &[Vec<(f64, f64)>], predicted: &Pose2, window_m: f64, lodometry: &LodometryConfig) -> SurfaceField {
+    let area = bounds(&mut scans.iter().flatten().copied(), predicted);
+    let coarse_distance = 2.0 * COARSE_RESOLUTION_M;
+    let pad = window_m + coarse_distance + COARSE_RESOLUTION_M;
+    draw_field(scans, COARSE_RESOLUTION_M, coarse_distance, COARSE_RESOLUTION_M, area, pad, lodometry.segment_max_gap_m)
+}
+
+/// The fine match near the coarse search's pose `found`, against a fine field drawn
+/// only where the scan's end points fall: the matched world pose and the match's
+/// information about it (world frame), if it fits well enough (`min_quality`).
+fn fine_match(
+    scans: &[Vec<(f64, f64)>],
+    points: &[(f64, f64)],
+    search_points: &[(f64, f64)],
+    found: &Pose2,
+    search: &LodometryConfig,
+    lodometry: &LodometryConfig,
+    config: &LoopsConfig,
+) -> Option<(Pose2, Mat3)> {
     let near = SearchWindow { linear_m: COARSE_RESOLUTION_M, angular_rad: COARSE_ANGLE_STEP_RAD };
     let to_world = found.transform();
-    let area = bounds(&mut points.iter().map(|&(x, y)| to_world.apply(x, y)));
+    let area = bounds(&mut points.iter().map(|&(x, y)| to_world.apply(x, y)), found);
     let fine_distance = lodometry.field_max_distance_m;
     let pad = near.linear_m + near.angular_rad * MATCH_RANGE_M + fine_distance + lodometry.resolution_m;
-    let fine = draw(lodometry.resolution_m, fine_distance, lodometry.score_sigma_m, area, pad);
-    let result = match_scan(&fine, &points, &search_points, &found, near, &search);
+    let fine =
+        draw_field(scans, lodometry.resolution_m, fine_distance, lodometry.score_sigma_m, area, pad, lodometry.segment_max_gap_m);
+    let result = match_scan(&fine, points, search_points, found, near, search);
     if result.quality < config.min_quality {
         return None;
     }
     let matched = result.world_from_robot;
-    let (hessian, _) = normal_equations(&fine, &points, &matched, lodometry.refine_residual_scale_m)?;
-    // The match's information about node b's world pose, as information about the
-    // edge's residual, which is expressed in node a's frame.
-    let scale = config.match_points / points.len() as f64;
-    let (s, c) = poses[a].theta.sin_cos();
+    let (hessian, _) = normal_equations(&fine, points, &matched, lodometry.refine_residual_scale_m)?;
+    Some((matched, hessian))
+}
+
+/// A match's information about node b's world pose (`hessian_world`, scaled), as
+/// information about the residual of an edge from a node of heading `theta_a`,
+/// which is expressed in that node's frame.
+fn edge_info(hessian_world: &Mat3, theta_a: f64, scale: f64) -> Mat3 {
+    let (s, c) = theta_a.sin_cos();
     let rot = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
-    let mut info = mul(&mul(&rot, &hessian), &transpose(&rot));
+    let mut info = mul(&mul(&rot, hessian_world), &transpose(&rot));
     for row in info.iter_mut() {
         for v in row.iter_mut() {
             *v *= scale;
         }
     }
-    Some((poses[a].between(&matched), info))
+    info
+}
+
+/// The wide search: loops that came back farther off than the local passes reach
+/// (issue 21). A node b is matched against the map of every eligible node a (as
+/// `candidates` has them: earlier enough of its own robot, or of another) that the
+/// graph ties to it only through more than `wide_min_graph_m` of travel d and that
+/// lies within reach(d) = max_distance_m + wide_window_per_m · d (at most
+/// `wide_max_window_m`) where the path has them; the window is as wide as the
+/// largest reach, its heading window grows alike. Branch and bound finds the best
+/// pose of that window; it counts only if no place `wide_exclusion_m` away scores
+/// within `wide_margin` of it (a corridor that fits anywhere along itself does not
+/// count), and the fine match must then fit (`min_quality`). The edge goes to the
+/// node a nearest the matched pose. A group of `wide_verify` such matches at nodes
+/// in a row, every second node of one chain, that agree on where the path belongs
+/// is taken; one that does not agree is not.
+struct WideSearch<'a> {
+    path: &'a [PathScan<'a>],
+    chain_of: &'a [usize],
+    poses: &'a [Pose2],
+    travel: &'a [f64],
+    keys: &'a [usize],
+    lodometry: &'a LodometryConfig,
+    config: &'a LoopsConfig,
+}
+
+/// Nodes matched side by side per round of the wide search.
+const WIDE_BATCH: usize = 16;
+/// Wide matches agree when their corrections, applied to the later node, differ
+/// by at most this much.
+const WIDE_AGREE_M: f64 = 0.5;
+const WIDE_AGREE_RAD: f64 = 0.05;
+/// The wide search does not look at poses whose mean coarse score is below this.
+const WIDE_MIN_SCORE: f64 = 0.3;
+
+impl WideSearch<'_> {
+    /// The first group of agreeing matches at nodes from `from` on, the node to go
+    /// on from, and how many nodes were matched.
+    fn next_group(&self, graph: &[Edge], from: usize, parallel: bool) -> (Option<Vec<Edge>>, usize, usize) {
+        let config = self.config;
+        let k = self.keys.len();
+        // The graph's travel between nodes: along the chains, none across a loop or
+        // an encounter edge.
+        let mut adjacent: Vec<Vec<(usize, f64)>> = vec![Vec::new(); k];
+        for e in graph {
+            let w = if e.robust { 0.0 } else { (self.travel[self.keys[e.b]] - self.travel[self.keys[e.a]]).abs() };
+            adjacent[e.a].push((e.b, w));
+            adjacent[e.b].push((e.a, w));
+        }
+        let bucket_m = config.wide_max_window_m.max(1.0);
+        let bucket = |p: &Pose2| ((p.x / bucket_m).floor() as i64, (p.y / bucket_m).floor() as i64);
+        let mut buckets: std::collections::HashMap<(i64, i64), Vec<usize>> = std::collections::HashMap::new();
+        for (ka, &a) in self.keys.iter().enumerate() {
+            buckets.entry(bucket(&self.poses[a])).or_default().push(ka);
+        }
+        let nodes: Vec<usize> = (from..k).filter(|kb| kb % 2 == 0).collect();
+        let mut tried = 0;
+        let mut run: Vec<(usize, Pose2, Edge)> = Vec::new();
+        for batch in nodes.chunks(WIDE_BATCH) {
+            let search = |&kb: &usize| self.match_wide(&adjacent, &buckets, &bucket, kb);
+            let found: Vec<(bool, Option<(Pose2, Edge)>)> =
+                if parallel { batch.par_iter().map(search).collect() } else { batch.iter().map(search).collect() };
+            for (&kb, (searched, hit)) in batch.iter().zip(found) {
+                tried += usize::from(searched);
+                let Some((matched, edge)) = hit else {
+                    if searched {
+                        run.clear();
+                    }
+                    continue;
+                };
+                let b = self.keys[kb];
+                let agrees = run.last().is_some_and(|&(kl, m, _)| {
+                    let l = self.keys[kl];
+                    let (then, now) = (m * self.poses[l].inverse() * self.poses[b], matched);
+                    self.chain_of[l] == self.chain_of[b]
+                        && (then.x - now.x).hypot(then.y - now.y) <= WIDE_AGREE_M
+                        && normalize_angle(then.theta - now.theta).abs() <= WIDE_AGREE_RAD
+                });
+                if !agrees {
+                    run.clear();
+                }
+                run.push((kb, matched, edge));
+                if run.len() >= config.wide_verify as usize {
+                    return (Some(run.into_iter().map(|r| r.2).collect()), kb + 1, tried);
+                }
+            }
+        }
+        (None, k, tried)
+    }
+
+    /// Node kb's wide match: whether it had a map to match against, and the
+    /// matched world pose with its edge, if it counts.
+    fn match_wide(
+        &self,
+        adjacent: &[Vec<(usize, f64)>],
+        buckets: &std::collections::HashMap<(i64, i64), Vec<usize>>,
+        bucket: &dyn Fn(&Pose2) -> (i64, i64),
+        kb: usize,
+    ) -> (bool, Option<(Pose2, Edge)>) {
+        let config = self.config;
+        let (b, pb) = (self.keys[kb], self.poses[self.keys[kb]]);
+        let reach = |d: f64| (config.max_distance_m + config.wide_window_per_m * d).min(config.wide_max_window_m);
+        let graph = self.graph_travel(
+            adjacent,
+            kb,
+            (config.wide_max_window_m - config.max_distance_m) / config.wide_window_per_m.max(1e-9),
+        );
+        let (cx, cy) = bucket(&pb);
+        let mut map_nodes: Vec<usize> = Vec::new();
+        let mut window = (0.0f64, 0.0f64);
+        for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
+            for &ka in buckets.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v.as_slice()) {
+                let a = self.keys[ka];
+                let same = self.chain_of[a] == self.chain_of[b];
+                if same
+                    && (ka >= kb
+                        || self.path[b].stamp_secs - self.path[a].stamp_secs < config.min_separation_s
+                        || self.travel[b] - self.travel[a] < config.min_travel_m)
+                {
+                    continue;
+                }
+                let d = graph.get(&ka).copied().unwrap_or(f64::INFINITY);
+                let pa = self.poses[a];
+                if d < config.wide_min_graph_m || (pa.x - pb.x).hypot(pa.y - pb.y) > reach(d) {
+                    continue;
+                }
+                map_nodes.push(ka);
+                let d = d.min(1e9);
+                window.0 = window.0.max(reach(d));
+                window.1 = window.1.max((config.window_rad + config.wide_window_rad_per_m * d).min(config.wide_max_window_rad));
+            }
+        }
+        if map_nodes.is_empty() {
+            return (false, None);
+        }
+        let Some(points) = match_points(&self.path[b], self.lodometry) else { return (false, None) };
+        let search_points = every_nth(&points, SEARCH_POINTS);
+        map_nodes.sort_unstable();
+        let scans =
+            world_scans(self.path, self.poses, map_nodes.iter().map(|&ka| self.keys[ka]), &pb, MATCH_RANGE_M + window.0 + 1.0);
+        let window = SearchWindow { linear_m: window.0, angular_rad: window.1 };
+        let coarse = coarse_field(&scans, &pb, window.linear_m, self.lodometry);
+        let Some(wide) = branch_and_bound_search(
+            &coarse,
+            &search_points,
+            &pb,
+            window,
+            COARSE_ANGLE_STEP_RAD,
+            WIDE_MIN_SCORE,
+            config.wide_exclusion_m,
+            1.0 - config.wide_margin,
+        ) else {
+            return (true, None);
+        };
+        if wide.runner_up.is_some() {
+            return (true, None);
+        }
+        let mut search = self.lodometry.clone();
+        search.prior_translation_sigma_m = config.window_m.max(0.1);
+        search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
+        let Some((matched, hessian)) =
+            fine_match(&scans, &points, &search_points, &wide.world_from_robot, &search, self.lodometry, config)
+        else {
+            return (true, None);
+        };
+        let nearest = map_nodes.iter().copied().min_by(|&i, &j| {
+            let (pi, pj) = (self.poses[self.keys[i]], self.poses[self.keys[j]]);
+            (pi.x - matched.x).hypot(pi.y - matched.y).total_cmp(&(pj.x - matched.x).hypot(pj.y - matched.y)).then(i.cmp(&j))
+        });
+        let Some(ka) = nearest else { return (true, None) };
+        let pa = self.poses[self.keys[ka]];
+        let info = edge_info(&hessian, pa.theta, config.match_points / points.len() as f64);
+        (true, Some((matched, Edge { a: ka, b: kb, z: pa.between(&matched), info, robust: true })))
+    }
+
+    /// The graph's travel from node `from` to every node it reaches within `limit`.
+    fn graph_travel(&self, adjacent: &[Vec<(usize, f64)>], from: usize, limit: f64) -> std::collections::HashMap<usize, f64> {
+        use std::cmp::Reverse;
+        use std::collections::{BinaryHeap, HashMap};
+        /// Travel ordered by `total_cmp`, for the heap.
+        struct Travel(f64);
+        impl PartialEq for Travel {
+            fn eq(&self, other: &Self) -> bool {
+                self.cmp(other).is_eq()
+            }
+        }
+        impl Eq for Travel {}
+        impl PartialOrd for Travel {
+            fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+                Some(self.cmp(other))
+            }
+        }
+        impl Ord for Travel {
+            fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+                self.0.total_cmp(&other.0)
+            }
+        }
+        let mut done: HashMap<usize, f64> = HashMap::new();
+        let mut heap = BinaryHeap::new();
+        heap.push(Reverse((Travel(0.0), from)));
+        while let Some(Reverse((Travel(d), node))) = heap.pop() {
+            if d > limit || done.contains_key(&node) {
+                continue;
+            }
+            done.insert(node, d);
+            for &(next, w) in &adjacent[node] {
+                if !done.contains_key(&next) {
+                    heap.push(Reverse((Travel(d + w), next)));
+                }
+            }
+        }
+        done
+    }
 }
 
 /// One Gauss-Newton step for all nodes (the `held` ones fixed), or None if the
@@ -883,7 +1225,8 @@ mod tests {
         let jump = 280;
         let jumped: Vec<Pose2> =
             truth.iter().enumerate().map(|(i, p)| if i < jump { *p } else { Pose2::new(p.x, p.y + 0.3, p.theta) }).collect();
-        let config = LoopsConfig::default();
+        // (Without the shape edges, which keep some of the jump.)
+        let config = LoopsConfig { shape_edge_m: 0.0, ..LoopsConfig::default() };
         let worst_away_from_the_jump = |front_end: bool| {
             let mut path = path_of(&jumped, &scans);
             if front_end {
@@ -906,6 +1249,44 @@ mod tests {
         let (path_only, front_end) = (worst_away_from_the_jump(false), worst_away_from_the_jump(true));
         assert!(path_only > 0.15, "{path_only:.3} m");
         assert!(front_end < 0.05, "{front_end:.3} m with the front end, {path_only:.3} m without");
+    }
+
+    #[test]
+    fn a_loop_that_came_back_metres_off_is_closed_by_the_wide_search() {
+        // The ring with three pillars by the walls, so that a scan fits one place
+        // along the corridors, not every place alike.
+        let mut walls = walls();
+        for (x, y) in [(5.0, -0.9), (-0.9, 5.0), (12.0, -0.9)] {
+            let (x1, y1) = (x + 0.8, y + 0.6);
+            walls.extend([((x, y), (x1, y)), ((x1, y), (x1, y1)), ((x1, y1), (x, y1)), ((x, y1), (x, y))]);
+        }
+        let truth = true_path();
+        let scans: Vec<Vec<(f64, f64)>> = truth.iter().map(|p| scan(p, &walls)).collect();
+        // Heading drift of 0.3° per metre: it comes back 3 m and 17° off, beyond
+        // `max_distance_m`, and more turned than the default heading window allows
+        // for its 56 m (so the test widens it).
+        let mut drifted = vec![truth[0]];
+        for i in 1..truth.len() {
+            let step = truth[i - 1].between(&truth[i]);
+            let bend = Pose2::new(0.0, 0.0, 0.3f64.to_radians() * step.translation_norm());
+            drifted.push(*drifted.last().unwrap() * step * bend);
+        }
+        let path = path_of(&drifted, &scans);
+        let back = truth.len() - 1 - 100;
+        let (before, _) = error_at_revisit(&drifted, &truth, back);
+        let config = LoopsConfig { wide_window_rad_per_m: 0.006, wide_margin: 0.02, ..LoopsConfig::default() };
+        assert!(before > config.max_distance_m, "the test's drift is too small: {before:.2} m");
+        let narrow = LoopsConfig { wide_search: false, ..config.clone() };
+        let (open, stats) = close_loops(&path, &LodometryConfig::default(), &narrow, true);
+        assert_eq!(stats.wide_matches_tried, 0);
+        let (still, _) = error_at_revisit(&open, &truth, back);
+        assert!(still > 1.0, "without the wide search the loop stays open: {still:.2} m; {stats:?}");
+        let (closed, stats) = close_loops(&path, &LodometryConfig::default(), &config, true);
+        let (serial, _) = close_loops(&path, &LodometryConfig::default(), &config, false);
+        assert_eq!(closed, serial, "parallel and serial matching give the same poses");
+        assert!(stats.wide_edges >= config.wide_verify as usize, "{stats:?}");
+        let (after, after_rad) = error_at_revisit(&closed, &truth, back);
+        assert!(after < 0.1 && after_rad < 0.01, "{before:.2} m before, {after:.3} m / {after_rad:.4} rad after; {stats:?}");
     }
 
     #[test]

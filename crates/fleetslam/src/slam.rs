@@ -36,6 +36,10 @@ pub struct MapperStats {
     pub update_secs: Vec<f64>,
 }
 
+/// The best particle's path (scan index, pose) and its scans' end points (robot
+/// frame): what loop closing takes.
+pub type LoopInput = (Vec<(u32, Pose2)>, Vec<Vec<(f64, f64)>>);
+
 pub struct SingleRobotMapper {
     config: Config,
     records: Vec<ScanRecord>,
@@ -253,9 +257,7 @@ impl SingleRobotMapper {
         if !self.config.loops.enabled {
             return None;
         }
-        let path = self.filter_path();
-        let points: Vec<Vec<(f64, f64)>> =
-            path.iter().map(|&(tag, _)| select_points(&self.prepare(tag as usize), &self.config.lodometry)).collect();
+        let (path, points) = self.loop_input();
         let scans: Vec<PathScan> = path
             .iter()
             .zip(&points)
@@ -269,6 +271,14 @@ impl SingleRobotMapper {
         let (poses, stats) = close_loops(&scans, &self.config.lodometry, &self.config.loops, self.config.filter.parallel);
         self.closed = Some(path.iter().zip(poses).map(|(&(tag, _), pose)| (tag, pose)).collect());
         Some(stats)
+    }
+
+    /// What loop closing takes: the best particle's path before closing (scan index,
+    /// pose) and each of its scans' end points in the robot frame.
+    pub fn loop_input(&self) -> LoopInput {
+        let path = self.filter_path();
+        let points = path.iter().map(|&(tag, _)| select_points(&self.prepare(tag as usize), &self.config.lodometry)).collect();
+        (path, points)
     }
 
     fn best_path(&self) -> Vec<(u32, Pose2)> {

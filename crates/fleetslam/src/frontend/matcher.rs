@@ -137,6 +137,178 @@ pub fn correlative_search(
     (best.1, best.2, best.3)
 }
 
+/// What `branch_and_bound_search` found: the best pose on the search grid and its
+/// mean score, and the score of a pose at least `exclusion_m` from it that reaches
+/// `runner_up_fraction` of that score, if there is one (the place is ambiguous).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WideMatch {
+    pub world_from_robot: Pose2,
+    pub score: f64,
+    pub runner_up: Option<f64>,
+}
+
+/// The field's scores with, at level h, the largest score of the 2ʰ × 2ʰ cells whose
+/// corner is each cell: an upper bound of any candidate's score over a block of
+/// translations (Cartographer's precomputation grids, Hess et al. 2016).
+struct ScorePyramid {
+    width: i64,
+    height: i64,
+    /// Level h is (width + 2ʰ − 1) × (height + 2ʰ − 1), cell (x, y) at
+    /// (x + 2ʰ − 1, y + 2ʰ − 1), so corners left of and below the field are there.
+    levels: Vec<Vec<f32>>,
+}
+
+impl ScorePyramid {
+    fn new(field: &SurfaceField, depth: u32) -> Self {
+        let (width, height) = (field.width() as i64, field.height() as i64);
+        let mut pyramid = ScorePyramid { width, height, levels: vec![field.scores().to_vec()] };
+        for h in 1..=depth {
+            let (size, half) = (1i64 << h, 1i64 << (h - 1));
+            let (w, hh) = (width + size - 1, height + size - 1);
+            let mut level = vec![0.0f32; (w * hh) as usize];
+            for y in 0..hh {
+                for x in 0..w {
+                    let (cx, cy) = (x - (size - 1), y - (size - 1));
+                    let v = pyramid
+                        .at(h - 1, cx, cy)
+                        .max(pyramid.at(h - 1, cx + half, cy))
+                        .max(pyramid.at(h - 1, cx, cy + half))
+                        .max(pyramid.at(h - 1, cx + half, cy + half));
+                    level[(y * w + x) as usize] = v;
+                }
+            }
+            pyramid.levels.push(level);
+        }
+        pyramid
+    }
+
+    /// The largest score over cells [x, x + 2ʰ) × [y, y + 2ʰ) (0 off the field).
+    #[inline]
+    fn at(&self, h: u32, x: i64, y: i64) -> f32 {
+        let size = 1i64 << h;
+        let (u, v) = (x + size - 1, y + size - 1);
+        let w = self.width + size - 1;
+        if u < 0 || v < 0 || u >= w || v >= self.height + size - 1 {
+            return 0.0;
+        }
+        self.levels[h as usize][(v * w + u) as usize]
+    }
+}
+
+/// A block of candidates: headings `angle`, translations (dx, dy) + [0, 2ʰ)² cells.
+#[derive(Clone, Copy, Debug)]
+struct Block {
+    angle: usize,
+    dx: i64,
+    dy: i64,
+    bound: f64,
+}
+
+/// The best pose of a wide window (`window`, at one cell and `angle_step_rad`) by
+/// the mean field score of the end points, found by branch and bound: blocks of
+/// translations are scored by the pyramid's upper bound and only those that could
+/// beat the best so far are split, best first. The same optimum as scoring every
+/// candidate (no prior: the window is where the pose is in doubt). Poses scoring
+/// below `min_score` are not looked at. Then a runner-up, a pose at least
+/// `exclusion_m` away from the best (at any heading) that scores at least
+/// `runner_up_fraction` of it, is looked for.
+#[allow(clippy::too_many_arguments)]
+pub fn branch_and_bound_search(
+    field: &SurfaceField,
+    points_in_robot: &[(f64, f64)],
+    predicted: &Pose2,
+    window: SearchWindow,
+    angle_step_rad: f64,
+    min_score: f64,
+    exclusion_m: f64,
+    runner_up_fraction: f64,
+) -> Option<WideMatch> {
+    let res = field.resolution_m();
+    let n = (window.linear_m / res).ceil().max(0.0) as i64;
+    let na = (window.angular_rad / angle_step_rad).ceil().max(0.0) as i64;
+    if points_in_robot.is_empty() || field.width() == 0 || field.height() == 0 {
+        return None;
+    }
+    // The depth that leaves a few blocks across the window at the top.
+    let depth = (((2 * n + 1) as f64 / 4.0).log2().ceil().max(0.0) as u32).min(8);
+    let pyramid = ScorePyramid::new(field, depth);
+    let inv_points = 1.0 / points_in_robot.len() as f64;
+    // Each heading's end points as cells at the predicted translation.
+    let rotated: Vec<Vec<(i64, i64)>> = (-na..=na)
+        .map(|k| {
+            let (s, c) = (predicted.theta + k as f64 * angle_step_rad).sin_cos();
+            points_in_robot
+                .iter()
+                .map(|&(px, py)| field.cell_of(predicted.x + c * px - s * py, predicted.y + s * px + c * py))
+                .collect()
+        })
+        .collect();
+    let score = |h: u32, angle: usize, dx: i64, dy: i64| -> f64 {
+        let sum: f64 = rotated[angle].iter().map(|&(x, y)| f64::from(pyramid.at(h, x + dx, y + dy))).sum();
+        sum * inv_points
+    };
+    let size = 1i64 << depth;
+    let mut top: Vec<Block> = Vec::new();
+    for angle in 0..rotated.len() {
+        let mut dy = -n;
+        while dy <= n {
+            let mut dx = -n;
+            while dx <= n {
+                top.push(Block { angle, dx, dy, bound: score(depth, angle, dx, dy) });
+                dx += size;
+            }
+            dy += size;
+        }
+    }
+    top.sort_by(|a, b| b.bound.total_cmp(&a.bound));
+    let pose_of = |b: &Block| {
+        Pose2::new(
+            predicted.x + b.dx as f64 * res,
+            predicted.y + b.dy as f64 * res,
+            predicted.theta + (b.angle as i64 - na) as f64 * angle_step_rad,
+        )
+    };
+    // Depth first, best first; `keep` says whether a leaf may be taken.
+    let search = |floor: f64, keep: &dyn Fn(&Block) -> bool, stop_at_first: bool| -> Option<Block> {
+        let mut best: Option<Block> = None;
+        let mut floor = floor;
+        let mut stack: Vec<(u32, Block)> = top.iter().rev().map(|b| (depth, *b)).collect();
+        while let Some((h, block)) = stack.pop() {
+            if block.bound < floor || best.is_some_and(|b| block.bound <= b.bound) {
+                continue;
+            }
+            if h == 0 {
+                if keep(&block) {
+                    floor = block.bound;
+                    best = Some(block);
+                    if stop_at_first {
+                        break;
+                    }
+                }
+                continue;
+            }
+            let half = 1i64 << (h - 1);
+            let mut children: Vec<Block> = [(0, 0), (half, 0), (0, half), (half, half)]
+                .into_iter()
+                .filter(|&(ox, oy)| block.dx + ox <= n && block.dy + oy <= n)
+                .map(|(ox, oy)| {
+                    let (dx, dy) = (block.dx + ox, block.dy + oy);
+                    Block { angle: block.angle, dx, dy, bound: score(h - 1, block.angle, dx, dy) }
+                })
+                .collect();
+            // Best on top of the stack.
+            children.sort_by(|a, b| a.bound.total_cmp(&b.bound));
+            stack.extend(children.into_iter().map(|c| (h - 1, c)));
+        }
+        best
+    };
+    let best = search(min_score, &|_| true, false)?;
+    let exclusion_cells = exclusion_m / res;
+    let far = |b: &Block| ((b.dx - best.dx) as f64).hypot((b.dy - best.dy) as f64) >= exclusion_cells;
+    let runner_up = search(runner_up_fraction * best.bound, &far, true).map(|b| b.bound);
+    Some(WideMatch { world_from_robot: pose_of(&best), score: best.bound, runner_up })
+}
+
 /// Sets `acc` (side x side candidates) to the sum, over the end points, of the side x
 /// side window of `scores` whose first cell is the end point's corner (rows `w`
 /// apart). A candidate row at a time, over all end points: the row's sums stay in
@@ -344,6 +516,107 @@ mod tests {
             }
             assert_eq!(fixed, want, "side {side}");
         }
+    }
+
+    /// A room with an alcove and a pillar, 0.05 m cells, and a scan of its walls
+    /// from (0.4, -0.3, 0.2) in that pose's frame.
+    fn room() -> (SurfaceField, Vec<(f64, f64)>, Pose2) {
+        let walls: Vec<Vec<(f64, f64)>> = vec![
+            vec![
+                (-4.0, -3.0),
+                (5.0, -3.0),
+                (5.0, 1.0),
+                (6.5, 1.0),
+                (6.5, 3.0),
+                (5.0, 3.0),
+                (5.0, 4.0),
+                (-4.0, 4.0),
+                (-4.0, -3.0),
+            ],
+            vec![(1.0, 0.5), (1.6, 0.5), (1.6, 1.0), (1.0, 1.0), (1.0, 0.5)],
+        ];
+        let dense: Vec<Vec<(f64, f64)>> = walls
+            .iter()
+            .map(|w| {
+                w.windows(2)
+                    .flat_map(|s| {
+                        let (a, b) = (s[0], s[1]);
+                        let n = ((b.0 - a.0).hypot(b.1 - a.1) / 0.05).ceil() as usize;
+                        (0..n).map(move |k| (a.0 + (b.0 - a.0) * k as f64 / n as f64, a.1 + (b.1 - a.1) * k as f64 / n as f64))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut field = SurfaceField::new(0.05, 0.15, 0.05);
+        field.reset(-9.0, -8.0, 11.0, 9.0);
+        for w in &dense {
+            field.stamp_polyline(w, 0.2);
+        }
+        let truth = Pose2::new(0.4, -0.3, 0.2);
+        let to_robot = truth.inverse().transform();
+        let points = dense.iter().flatten().step_by(7).map(|&(x, y)| to_robot.apply(x, y)).collect();
+        (field, points, truth)
+    }
+
+    #[test]
+    fn branch_and_bound_finds_the_best_pose_of_scoring_them_all() {
+        let (field, points, truth) = room();
+        let predicted = truth * Pose2::new(1.3, -0.9, 0.07);
+        let window = SearchWindow { linear_m: 2.0, angular_rad: 0.1 };
+        let step = 0.02;
+        let found = branch_and_bound_search(&field, &points, &predicted, window, step, 0.0, 1.0, 0.98).unwrap();
+        // Every candidate of the same grid, scored alike.
+        let (n, na) = ((window.linear_m / 0.05).ceil() as i64, (window.angular_rad / step).ceil() as i64);
+        let (w, h) = (field.width() as i64, field.height() as i64);
+        let mut best = f64::NEG_INFINITY;
+        for k in -na..=na {
+            let (s, c) = (predicted.theta + k as f64 * step).sin_cos();
+            let cells: Vec<(i64, i64)> = points
+                .iter()
+                .map(|&(px, py)| field.cell_of(predicted.x + c * px - s * py, predicted.y + s * px + c * py))
+                .collect();
+            for dy in -n..=n {
+                for dx in -n..=n {
+                    let sum: f64 = cells
+                        .iter()
+                        .map(|&(x, y)| {
+                            let (x, y) = (x + dx, y + dy);
+                            if x < 0 || y < 0 || x >= w || y >= h {
+                                0.0
+                            } else {
+                                f64::from(field.scores()[(y * w + x) as usize])
+                            }
+                        })
+                        .sum();
+                    best = best.max(sum / points.len() as f64);
+                }
+            }
+        }
+        assert!((found.score - best).abs() < 1e-9, "branch and bound {} against {best}", found.score);
+        let p = found.world_from_robot;
+        assert!((p.x - truth.x).hypot(p.y - truth.y) < 0.06 && normalize_angle(p.theta - truth.theta).abs() < 0.015, "{p:?}");
+        // The room has one place that fits: no runner-up within 2% of it, 1 m away.
+        assert_eq!(found.runner_up, None, "{found:?}");
+    }
+
+    #[test]
+    fn branch_and_bound_reports_a_second_place_that_fits_as_well() {
+        // The room and its copy 6 m to the right, seen from the same pose: the scan
+        // fits both.
+        let (_, points, truth) = room();
+        let copy: Vec<(f64, f64)> =
+            points.iter().map(|&(x, y)| truth.transform().apply(x, y)).map(|(x, y)| (x + 6.0, y)).collect();
+        let mut both = SurfaceField::new(0.05, 0.15, 0.05);
+        both.reset(-9.0, -8.0, 17.0, 9.0);
+        for scan in [points.iter().map(|&(x, y)| truth.transform().apply(x, y)).collect::<Vec<_>>(), copy] {
+            both.stamp_polyline(&scan, 0.4);
+        }
+        let field = both;
+        let predicted = truth * Pose2::new(3.0, 0.2, 0.0);
+        let window = SearchWindow { linear_m: 4.0, angular_rad: 0.04 };
+        let found = branch_and_bound_search(&field, &points, &predicted, window, 0.02, 0.0, 1.0, 0.9).unwrap();
+        let second = found.runner_up.expect("the copy scores as well");
+        assert!(second >= 0.9 * found.score, "{found:?}");
     }
 
     #[test]
