@@ -5,11 +5,14 @@
 //! landing exactly on the 0.5 threshold, and that changed the raw-odometry results on
 //! ACES; kept as `f32`, the maps equal the earlier ones bit for bit.)
 //!
-//! The grid is a dense, growable rectangle of tile slots. Each slot holds an
-//! `Arc<Tile>` (or nothing, for never-touched space). Cloning a grid clones the slot
-//! vector, that is one pointer per tile; the first write to a tile that another grid
-//! still shares clones just that tile (`Arc::make_mut`). This is GMapping's patch map
-//! with reference counting, minus its manual bookkeeping.
+//! The grid is a growable rectangle of chunks, each 16 × 16 tile slots; a slot holds
+//! an `Arc<Tile>` (or nothing, for never-touched space), and a chunk is itself an
+//! `Arc` (or nothing). Cloning a grid clones the chunk vector, one pointer per 12.8 m
+//! square; the first write to a tile that another grid still shares clones its chunk
+//! (256 pointers) and that tile (`Arc::make_mut`, twice). This is GMapping's patch map
+//! with reference counting, minus its manual bookkeeping, and one level up: with one
+//! pointer per tile, a resampling on fr-clinic's 400 × 250 m copied and dropped
+//! 156,000 slots per particle, 30% of the filter's time.
 
 use crate::geometry::floor_i32;
 use std::collections::HashSet;
@@ -22,8 +25,38 @@ use std::sync::Arc;
 pub const TILE_BITS: u32 = 4;
 pub const TILE_SIZE: usize = 1 << TILE_BITS;
 const TILE_MASK: i32 = (TILE_SIZE as i32) - 1;
-/// Slots added beyond the requested area when the grid grows, so growth is rare.
-const GROW_MARGIN_TILES: i32 = 4;
+/// Tiles per chunk side (a power of two): 16 tiles of 0.8 m, 12.8 m.
+const CHUNK_BITS: u32 = 4;
+const CHUNK_SIZE: usize = 1 << CHUNK_BITS;
+const CHUNK_MASK: i32 = (CHUNK_SIZE as i32) - 1;
+/// Cell coordinate to chunk coordinate: a shift.
+const CELL_TO_CHUNK: u32 = TILE_BITS + CHUNK_BITS;
+/// Chunks added beyond the requested area when the grid grows, so growth is rare.
+const GROW_MARGIN_CHUNKS: i32 = 1;
+
+/// A square of tile slots, shared between grids like the tiles.
+#[derive(Clone, Debug)]
+struct Chunk {
+    tiles: [Option<Arc<Tile>>; CHUNK_SIZE * CHUNK_SIZE],
+}
+
+impl Chunk {
+    fn empty() -> Self {
+        Chunk { tiles: std::array::from_fn(|_| None) }
+    }
+
+    /// Tile (tx, ty) of this chunk to write, created if need be and un-shared.
+    #[inline]
+    fn tile_mut(&mut self, tx: i32, ty: i32) -> &mut Tile {
+        Arc::make_mut(self.tiles[tile_in_chunk(tx, ty)].get_or_insert_with(|| Arc::new(Tile::empty())))
+    }
+}
+
+/// The slot of tile (tx, ty) inside its chunk.
+#[inline]
+fn tile_in_chunk(tx: i32, ty: i32) -> usize {
+    (((ty & CHUNK_MASK) as usize) << CHUNK_BITS) + (tx & CHUNK_MASK) as usize
+}
 
 /// A square of log-odds cells; 0.0 means never observed. Two bit masks,
 /// one row a `u16`, say which cells are observed and which are occupied (above the
@@ -85,12 +118,12 @@ pub struct TiledGrid {
     resolution_m: f64,
     /// Cells above this log-odds are `Occupied` (`state`).
     occupied_above: f32,
-    /// Tile coordinate of slot (0, 0).
-    tile_x0: i32,
-    tile_y0: i32,
-    tiles_w: i32,
-    tiles_h: i32,
-    slots: Vec<Option<Arc<Tile>>>,
+    /// Chunk coordinate of chunk slot (0, 0).
+    chunk_x0: i32,
+    chunk_y0: i32,
+    chunks_w: i32,
+    chunks_h: i32,
+    chunks: Vec<Option<Arc<Chunk>>>,
 }
 
 /// Memory figures over a set of grids, counting each shared tile once.
@@ -104,7 +137,8 @@ pub struct GridMemory {
     pub shared_tiles: usize,
     /// Bytes of the distinct tiles.
     pub tile_bytes: usize,
-    /// Bytes of the slot vectors (pointers).
+    /// Bytes of the slot vectors (pointers): each grid's chunk vector, and each
+    /// distinct chunk's tile slots.
     pub slot_bytes: usize,
 }
 
@@ -116,7 +150,7 @@ impl TiledGrid {
 
     /// An empty grid whose cells count as occupied above `occupied_above` log-odds.
     pub fn with_threshold(resolution_m: f64, occupied_above: f32) -> Self {
-        TiledGrid { resolution_m, occupied_above, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0, slots: Vec::new() }
+        TiledGrid { resolution_m, occupied_above, chunk_x0: 0, chunk_y0: 0, chunks_w: 0, chunks_h: 0, chunks: Vec::new() }
     }
 
     /// The log-odds above which `state` says `Occupied`.
@@ -158,20 +192,42 @@ impl TiledGrid {
         ((cell.0 as f64 + 0.5) * self.resolution_m, (cell.1 as f64 + 0.5) * self.resolution_m)
     }
 
+    /// Index of the chunk holding tile (tx, ty), if the rectangle has it.
     #[inline]
-    fn slot_index(&self, tx: i32, ty: i32) -> Option<usize> {
-        let sx = tx - self.tile_x0;
-        let sy = ty - self.tile_y0;
-        if sx < 0 || sy < 0 || sx >= self.tiles_w || sy >= self.tiles_h {
+    fn chunk_index(&self, tx: i32, ty: i32) -> Option<usize> {
+        let sx = (tx >> CHUNK_BITS) - self.chunk_x0;
+        let sy = (ty >> CHUNK_BITS) - self.chunk_y0;
+        if sx < 0 || sy < 0 || sx >= self.chunks_w || sy >= self.chunks_h {
             return None;
         }
-        Some((sy * self.tiles_w + sx) as usize)
+        Some((sy * self.chunks_w + sx) as usize)
+    }
+
+    /// Tile (tx, ty), if there is one.
+    #[inline]
+    fn tile_at(&self, tx: i32, ty: i32) -> Option<&Arc<Tile>> {
+        let chunk = self.chunks[self.chunk_index(tx, ty)?].as_deref()?;
+        chunk.tiles[tile_in_chunk(tx, ty)].as_ref()
     }
 
     /// The tile holding `cell`, if there is one.
     #[inline]
     fn tile_of(&self, cell: Cell) -> Option<&Tile> {
-        self.slot_index(cell.0 >> TILE_BITS, cell.1 >> TILE_BITS).and_then(|i| self.slots[i].as_deref())
+        self.tile_at(cell.0 >> TILE_BITS, cell.1 >> TILE_BITS).map(|t| &**t)
+    }
+
+    /// Tile (tx, ty) to write, created if need be and un-shared (with its chunk)
+    /// from any other grid; None outside the rectangle.
+    #[inline]
+    fn tile_mut(&mut self, tx: i32, ty: i32) -> Option<&mut Tile> {
+        let i = self.chunk_index(tx, ty)?;
+        Some(self.chunk_mut(i).tile_mut(tx, ty))
+    }
+
+    /// Chunk i to write, created if need be and un-shared from any other grid.
+    #[inline]
+    fn chunk_mut(&mut self, i: usize) -> &mut Chunk {
+        Arc::make_mut(self.chunks[i].get_or_insert_with(|| Arc::new(Chunk::empty())))
     }
 
     /// Asks the CPU to start loading the bit masks of the tile holding `cell`, or
@@ -201,52 +257,53 @@ impl TiledGrid {
         }
     }
 
-    /// Whether the slot rectangle covers the cells from `min` to `max` (inclusive).
+    /// Whether the chunk rectangle covers the cells from `min` to `max` (inclusive).
     #[inline]
     pub fn covers(&self, min: Cell, max: Cell) -> bool {
-        let (tx_min, ty_min) = (min.0 >> TILE_BITS, min.1 >> TILE_BITS);
-        let (tx_max, ty_max) = (max.0 >> TILE_BITS, max.1 >> TILE_BITS);
-        self.tiles_w > 0
-            && tx_min >= self.tile_x0
-            && ty_min >= self.tile_y0
-            && tx_max < self.tile_x0 + self.tiles_w
-            && ty_max < self.tile_y0 + self.tiles_h
+        let (cx_min, cy_min) = (min.0 >> CELL_TO_CHUNK, min.1 >> CELL_TO_CHUNK);
+        let (cx_max, cy_max) = (max.0 >> CELL_TO_CHUNK, max.1 >> CELL_TO_CHUNK);
+        self.chunks_w > 0
+            && cx_min >= self.chunk_x0
+            && cy_min >= self.chunk_y0
+            && cx_max < self.chunk_x0 + self.chunks_w
+            && cy_max < self.chunk_y0 + self.chunks_h
     }
 
-    /// Makes sure the slot rectangle covers the cells from `min` to `max` (inclusive).
+    /// Makes sure the chunk rectangle covers the cells from `min` to `max` (inclusive).
     pub fn ensure_covers(&mut self, min: Cell, max: Cell) {
         if self.covers(min, max) {
             return;
         }
-        let (tx_min, ty_min) = (min.0 >> TILE_BITS, min.1 >> TILE_BITS);
-        let (tx_max, ty_max) = (max.0 >> TILE_BITS, max.1 >> TILE_BITS);
-        let (nx0, ny0, nx1, ny1) = if self.tiles_w == 0 {
-            (tx_min - GROW_MARGIN_TILES, ty_min - GROW_MARGIN_TILES, tx_max + GROW_MARGIN_TILES, ty_max + GROW_MARGIN_TILES)
+        let (cx_min, cy_min) = (min.0 >> CELL_TO_CHUNK, min.1 >> CELL_TO_CHUNK);
+        let (cx_max, cy_max) = (max.0 >> CELL_TO_CHUNK, max.1 >> CELL_TO_CHUNK);
+        let m = GROW_MARGIN_CHUNKS;
+        let (nx0, ny0, nx1, ny1) = if self.chunks_w == 0 {
+            (cx_min - m, cy_min - m, cx_max + m, cy_max + m)
         } else {
-            let grow = |lo_req: i32, lo: i32| if lo_req < lo { lo_req - GROW_MARGIN_TILES } else { lo };
-            let grow_hi = |hi_req: i32, hi: i32| if hi_req > hi { hi_req + GROW_MARGIN_TILES } else { hi };
+            let grow = |lo_req: i32, lo: i32| if lo_req < lo { lo_req - m } else { lo };
+            let grow_hi = |hi_req: i32, hi: i32| if hi_req > hi { hi_req + m } else { hi };
             (
-                grow(tx_min, self.tile_x0),
-                grow(ty_min, self.tile_y0),
-                grow_hi(tx_max, self.tile_x0 + self.tiles_w - 1),
-                grow_hi(ty_max, self.tile_y0 + self.tiles_h - 1),
+                grow(cx_min, self.chunk_x0),
+                grow(cy_min, self.chunk_y0),
+                grow_hi(cx_max, self.chunk_x0 + self.chunks_w - 1),
+                grow_hi(cy_max, self.chunk_y0 + self.chunks_h - 1),
             )
         };
         let (new_w, new_h) = (nx1 - nx0 + 1, ny1 - ny0 + 1);
-        let mut slots: Vec<Option<Arc<Tile>>> = vec![None; (new_w * new_h) as usize];
-        for sy in 0..self.tiles_h {
-            for sx in 0..self.tiles_w {
-                let old = (sy * self.tiles_w + sx) as usize;
-                let (tx, ty) = (self.tile_x0 + sx, self.tile_y0 + sy);
-                let new = ((ty - ny0) * new_w + (tx - nx0)) as usize;
-                slots[new] = self.slots[old].take();
+        let mut chunks: Vec<Option<Arc<Chunk>>> = vec![None; (new_w * new_h) as usize];
+        for sy in 0..self.chunks_h {
+            for sx in 0..self.chunks_w {
+                let old = (sy * self.chunks_w + sx) as usize;
+                let (cx, cy) = (self.chunk_x0 + sx, self.chunk_y0 + sy);
+                let new = ((cy - ny0) * new_w + (cx - nx0)) as usize;
+                chunks[new] = self.chunks[old].take();
             }
         }
-        self.slots = slots;
-        self.tile_x0 = nx0;
-        self.tile_y0 = ny0;
-        self.tiles_w = new_w;
-        self.tiles_h = new_h;
+        self.chunks = chunks;
+        self.chunk_x0 = nx0;
+        self.chunk_y0 = ny0;
+        self.chunks_w = new_w;
+        self.chunks_h = new_h;
     }
 
     /// Adds `delta` to a cell's log-odds and clamps it to [-clamp, clamp]. Grows the
@@ -254,20 +311,14 @@ impl TiledGrid {
     #[inline]
     pub fn add(&mut self, cell: Cell, delta: f32, clamp: f32) {
         let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
-        let index = match self.slot_index(tx, ty) {
-            Some(i) => i,
-            None => {
-                self.ensure_covers(cell, cell);
-                match self.slot_index(tx, ty) {
-                    Some(i) => i,
-                    None => return, // unreachable: ensure_covers just covered it
-                }
-            }
-        };
-        let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
+        if !self.covers(cell, cell) {
+            self.ensure_covers(cell, cell);
+        }
+        let occupied_above = self.occupied_above;
+        let Some(tile) = self.tile_mut(tx, ty) else { return }; // unreachable: covered just above
         let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
         let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
-        tile.set(col, row, v, self.occupied_above);
+        tile.set(col, row, v, occupied_above);
     }
 
     /// Adds `delta` to each cell in turn, clamping to [-clamp, clamp]: the end points
@@ -299,17 +350,11 @@ impl TiledGrid {
 
     fn add_points_in_order(&mut self, cells: &[Cell], delta: f32, clamp: f32) {
         let occupied_above = self.occupied_above;
-        let (x0, y0, w, h) = (self.tile_x0, self.tile_y0, self.tiles_w, self.tiles_h);
-        let slots = &mut self.slots;
-        let mut current: Option<(usize, &mut Tile)> = None;
+        let mut current: Option<((i32, i32), &mut Tile)> = None;
         for &cell in cells {
-            let (sx, sy) = ((cell.0 >> TILE_BITS) - x0, (cell.1 >> TILE_BITS) - y0);
-            if sx < 0 || sy < 0 || sx >= w || sy >= h {
-                continue;
-            }
-            let index = (sy * w + sx) as usize;
-            if current.as_ref().map(|(i, _)| *i) != Some(index) {
-                current = Some((index, Arc::make_mut(slots[index].get_or_insert_with(|| Arc::new(Tile::empty())))));
+            let t = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+            if current.as_ref().map(|(at, _)| *at) != Some(t) {
+                current = self.tile_mut(t.0, t.1).map(|tile| (t, tile));
             }
             let Some((_, tile)) = current.as_mut() else { continue };
             let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
@@ -331,10 +376,22 @@ impl TiledGrid {
         let sx = if x < to.0 { 1 } else { -1 };
         let sy = if y < to.1 { 1 } else { -1 };
         let mut err = dx + dy;
+        // The chunk being walked, un-shared once for all its tiles along the line.
+        let (x0, y0, w, h) = (self.chunk_x0, self.chunk_y0, self.chunks_w, self.chunks_h);
+        let chunks = &mut self.chunks;
+        let mut chunk: Option<(usize, &mut Chunk)> = None;
         loop {
             let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
-            let Some(index) = self.slot_index(tx, ty) else { return };
-            let tile = Arc::make_mut(self.slots[index].get_or_insert_with(|| Arc::new(Tile::empty())));
+            let (cx, cy) = ((tx >> CHUNK_BITS) - x0, (ty >> CHUNK_BITS) - y0);
+            if cx < 0 || cy < 0 || cx >= w || cy >= h {
+                return;
+            }
+            let index = (cy * w + cx) as usize;
+            if chunk.as_ref().map(|c| c.0) != Some(index) {
+                chunk = Some((index, Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())))));
+            }
+            let Some((_, walked)) = chunk.as_mut() else { return };
+            let tile = walked.tile_mut(tx, ty);
             // Walk while the line stays in this tile.
             loop {
                 let last = (x, y) == to;
@@ -360,31 +417,35 @@ impl TiledGrid {
         }
     }
 
+    /// The tiles this grid holds, with their tile coordinates.
+    fn tiles(&self) -> impl Iterator<Item = ((i32, i32), &Arc<Tile>)> + '_ {
+        self.chunks.iter().enumerate().filter_map(|(i, c)| Some((i, c.as_deref()?))).flat_map(move |(i, chunk)| {
+            let (cx, cy) = (self.chunk_x0 + i as i32 % self.chunks_w, self.chunk_y0 + i as i32 / self.chunks_w);
+            chunk.tiles.iter().enumerate().filter_map(move |(j, t)| {
+                let (tx, ty) = ((cx << CHUNK_BITS) + (j % CHUNK_SIZE) as i32, (cy << CHUNK_BITS) + (j / CHUNK_SIZE) as i32);
+                Some(((tx, ty), t.as_ref()?))
+            })
+        })
+    }
+
     /// Number of tiles this grid holds.
     pub fn tile_count(&self) -> usize {
-        self.slots.iter().filter(|s| s.is_some()).count()
+        self.tiles().count()
     }
 
     /// Whether the tile holding `cell` is the very same allocation in both grids.
     pub fn shares_tile_with(&self, other: &TiledGrid, cell: Cell) -> bool {
         let (tx, ty) = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
-        let a = self.slot_index(tx, ty).and_then(|i| self.slots[i].as_ref());
-        let b = other.slot_index(tx, ty).and_then(|i| other.slots[i].as_ref());
-        matches!((a, b), (Some(a), Some(b)) if Arc::ptr_eq(a, b))
+        matches!((self.tile_at(tx, ty), other.tile_at(tx, ty)), (Some(a), Some(b)) if Arc::ptr_eq(a, b))
     }
 
     /// Cell range (inclusive) of the allocated tiles, or None for an empty grid.
     pub fn bounds(&self) -> Option<(Cell, Cell)> {
         let mut lo = (i32::MAX, i32::MAX);
         let mut hi = (i32::MIN, i32::MIN);
-        for sy in 0..self.tiles_h {
-            for sx in 0..self.tiles_w {
-                if self.slots[(sy * self.tiles_w + sx) as usize].is_some() {
-                    let (tx, ty) = (self.tile_x0 + sx, self.tile_y0 + sy);
-                    lo = (lo.0.min(tx), lo.1.min(ty));
-                    hi = (hi.0.max(tx), hi.1.max(ty));
-                }
-            }
+        for ((tx, ty), _) in self.tiles() {
+            lo = (lo.0.min(tx), lo.1.min(ty));
+            hi = (hi.0.max(tx), hi.1.max(ty));
         }
         if lo.0 == i32::MAX {
             return None;
@@ -429,10 +490,12 @@ impl TiledGrid {
     pub fn memory<'a>(grids: impl IntoIterator<Item = &'a TiledGrid>) -> GridMemory {
         let mut seen: HashSet<*const Tile> = HashSet::new();
         let mut shared: HashSet<*const Tile> = HashSet::new();
+        let mut chunks: HashSet<*const Chunk> = HashSet::new();
         let mut m = GridMemory::default();
         for g in grids {
-            m.slot_bytes += g.slots.len() * std::mem::size_of::<Option<Arc<Tile>>>();
-            for tile in g.slots.iter().flatten() {
+            m.slot_bytes += g.chunks.len() * std::mem::size_of::<Option<Arc<Chunk>>>();
+            chunks.extend(g.chunks.iter().flatten().map(Arc::as_ptr));
+            for (_, tile) in g.tiles() {
                 m.tile_refs += 1;
                 let p = Arc::as_ptr(tile);
                 if !seen.insert(p) {
@@ -440,6 +503,7 @@ impl TiledGrid {
                 }
             }
         }
+        m.slot_bytes += chunks.len() * std::mem::size_of::<Chunk>();
         m.unique_tiles = seen.len();
         m.shared_tiles = shared.len();
         m.tile_bytes = m.unique_tiles * std::mem::size_of::<Tile>();
@@ -502,6 +566,28 @@ mod tests {
         let mem = TiledGrid::memory([&a, &b]);
         assert_eq!(mem.unique_tiles, tiles_before + 1);
         assert_eq!(mem.shared_tiles, tiles_before - 1);
+    }
+
+    #[test]
+    fn a_copy_shares_chunks_and_a_write_unshares_one_chunk() {
+        // Tiles over 40 × 40 m in one grid: its copy holds one pointer per chunk,
+        // and a write to the copy copies one chunk's slots and one tile.
+        let mut a = TiledGrid::new(0.05);
+        for i in -400..400 {
+            a.add((i, i), 0.5, 5.0);
+            a.add((i, -i), 0.5, 5.0);
+        }
+        let b = a.clone();
+        let mut c = a.clone();
+        c.add((3, 3), 1.0, 5.0);
+        let one = TiledGrid::memory([&a]);
+        let three = TiledGrid::memory([&a, &b, &c]);
+        assert_eq!(three.unique_tiles, one.unique_tiles + 1);
+        let chunk_vec = a.chunks.len() * std::mem::size_of::<Option<Arc<Chunk>>>();
+        assert_eq!(three.slot_bytes, one.slot_bytes + 2 * chunk_vec + std::mem::size_of::<Chunk>());
+        assert!(c.shares_tile_with(&a, (300, 300)) && !c.shares_tile_with(&a, (3, 3)));
+        assert_eq!(a.get((3, 3)), 0.5);
+        assert_eq!(c.get((3, 3)), 1.5);
     }
 
     #[test]
