@@ -667,7 +667,8 @@ fn edge_info(hessian_world: &Mat3, theta_a: f64, scale: f64) -> Mat3 {
 /// count), and the fine match must then fit (`min_quality`). The edge goes to the
 /// node a nearest the matched pose. A group of `wide_verify` such matches at nodes
 /// in a row, every second node of one chain, that agree on where the path belongs
-/// is taken; one that does not agree is not.
+/// is taken; one that does not agree is not. (A node with no far nodes to match
+/// against does not break the row; one whose match failed does.)
 struct WideSearch<'a> {
     path: &'a [PathScan<'a>],
     chain_of: &'a [usize],
