@@ -205,11 +205,7 @@ pub fn close_team_loops(
         let d = z.translation_norm();
         let sigma_t = 0.01 + config.sequence_sigma_m * d;
         let sigma_r = 0.002 + config.sequence_sigma_rad * d + 0.01 * z.theta.abs();
-        let mut info = ZERO3;
-        info[0][0] = 1.0 / (sigma_t * sigma_t);
-        info[1][1] = info[0][0];
-        info[2][2] = 1.0 / (sigma_r * sigma_r);
-        sequence.push(Edge { a: k - 1, b: k, z, info, robust: false });
+        sequence.push(Edge { a: k - 1, b: k, z, info: isotropic_info(sigma_t, sigma_r), robust: false });
     }
     let motion_edges = sequence.len();
     // Shape edges: where the motion edges follow the front end, the path's own pose
@@ -228,11 +224,7 @@ pub fn close_team_loops(
             if d < config.shape_edge_m {
                 continue;
             }
-            let (sigma_t, sigma_r) = (config.shape_sigma_m * d, config.shape_sigma_rad * d);
-            let mut info = ZERO3;
-            info[0][0] = 1.0 / (sigma_t * sigma_t);
-            info[1][1] = info[0][0];
-            info[2][2] = 1.0 / (sigma_r * sigma_r);
+            let info = isotropic_info(config.shape_sigma_m * d, config.shape_sigma_rad * d);
             if info.iter().flatten().all(|v| v.is_finite()) {
                 sequence.push(Edge { a: anchor, b: k, z: poses[a].between(&poses[b]), info, robust: false });
             }
@@ -244,10 +236,7 @@ pub fn close_team_loops(
     let encounters: Vec<Edge> = relations
         .iter()
         .filter_map(|&(a, b, r)| {
-            let mut info = ZERO3;
-            info[0][0] = 1.0 / (r.sigma_xy_m * r.sigma_xy_m);
-            info[1][1] = info[0][0];
-            info[2][2] = 1.0 / (r.sigma_theta_rad * r.sigma_theta_rad);
+            let info = isotropic_info(r.sigma_xy_m, r.sigma_theta_rad);
             let finite = info.iter().flatten().all(|v| v.is_finite());
             let (ka, kb) = (node_of(a), node_of(b));
             let z = poses[keys[ka]].between(&poses[a]) * r.z * poses[b].between(&poses[keys[kb]]);
@@ -385,6 +374,16 @@ pub fn close_team_loops(
     stats.rejected_encounters = encounters.iter().filter(|e| cauchy_weight(&nodes, e) < 0.1).count();
     stats.secs = started.elapsed().as_secs_f64();
     (split(current), stats)
+}
+
+/// The information of independent noise of `sigma_xy_m` on each axis and
+/// `sigma_theta_rad` in heading.
+fn isotropic_info(sigma_xy_m: f64, sigma_theta_rad: f64) -> Mat3 {
+    let mut info = ZERO3;
+    info[0][0] = 1.0 / (sigma_xy_m * sigma_xy_m);
+    info[1][1] = info[0][0];
+    info[2][2] = 1.0 / (sigma_theta_rad * sigma_theta_rad);
+    info
 }
 
 /// Global indices [first, end) of chain c.
@@ -533,11 +532,7 @@ fn match_node(
     let reach = MATCH_RANGE_M + config.window_m + 1.0;
     // Every SUBMAP_STEP-th scan of the span: neighbours overlap almost entirely.
     let scans = world_scans(path, poses, (from..to).step_by(SUBMAP_STEP), &predicted, reach);
-    // Priors as wide as the window: where the path has the node is in doubt, but
-    // of poses that fit alike (along a corridor) the nearest wins.
-    let mut search = lodometry.clone();
-    search.prior_translation_sigma_m = config.window_m.max(0.1);
-    search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
+    let search = match_search(lodometry, config);
     let window = SearchWindow { linear_m: config.window_m, angular_rad: config.window_rad };
     let coarse = coarse_field(&scans, &predicted, window.linear_m, lodometry);
     let coarse_search = LodometryConfig { search_angle_step_rad: COARSE_ANGLE_STEP_RAD, ..search.clone() };
@@ -547,6 +542,17 @@ fn match_node(
     }
     let (matched, hessian) = fine_match(&scans, &points, &search_points, &found, &search, lodometry, config)?;
     Some((poses[a].between(&matched), edge_info(&hessian, poses[a].theta, config.match_points / points.len() as f64)))
+}
+
+/// The front end's matcher settings for a loop match: priors as wide as the local
+/// window, since where the path has the node is in doubt, but of poses that fit
+/// alike (along a corridor) the nearest wins.
+fn match_search(lodometry: &LodometryConfig, config: &LoopsConfig) -> LodometryConfig {
+    LodometryConfig {
+        prior_translation_sigma_m: config.window_m.max(0.1),
+        prior_rotation_sigma_rad: config.window_rad.max(0.01),
+        ..lodometry.clone()
+    }
 }
 
 /// The scan's end points a loop match uses (those within MATCH_RANGE_M), if enough.
@@ -810,9 +816,7 @@ impl WideSearch<'_> {
         if wide.runner_up.is_some() {
             return (true, None);
         }
-        let mut search = self.lodometry.clone();
-        search.prior_translation_sigma_m = config.window_m.max(0.1);
-        search.prior_rotation_sigma_rad = config.window_rad.max(0.01);
+        let search = match_search(self.lodometry, config);
         let Some((matched, hessian)) =
             fine_match(&scans, &points, &search_points, &wide.world_from_robot, &search, self.lodometry, config)
         else {
