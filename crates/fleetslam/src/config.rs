@@ -162,6 +162,12 @@ impl Config {
             ("sequence_sigma_m", self.loops.sequence_sigma_m),
             ("sequence_sigma_rad", self.loops.sequence_sigma_rad),
             ("shape_edge_m", self.loops.shape_edge_m),
+            ("shape_sigma_m", self.loops.shape_sigma_m),
+            ("shape_sigma_rad", self.loops.shape_sigma_rad),
+            ("wide_min_graph_m", self.loops.wide_min_graph_m),
+            ("wide_window_per_m", self.loops.wide_window_per_m),
+            ("wide_window_rad_per_m", self.loops.wide_window_rad_per_m),
+            ("wide_exclusion_m", self.loops.wide_exclusion_m),
         ] {
             if !non_negative(v) {
                 return bad("loops", field, "must be a finite number >= 0");
@@ -190,18 +196,6 @@ impl Config {
         }
         if self.loops.passes > 10 {
             return bad("loops", "passes", "must be at most 10");
-        }
-        for (field, v) in [
-            ("wide_min_graph_m", self.loops.wide_min_graph_m),
-            ("shape_sigma_m", self.loops.shape_sigma_m),
-            ("shape_sigma_rad", self.loops.shape_sigma_rad),
-            ("wide_window_per_m", self.loops.wide_window_per_m),
-            ("wide_window_rad_per_m", self.loops.wide_window_rad_per_m),
-            ("wide_exclusion_m", self.loops.wide_exclusion_m),
-        ] {
-            if !non_negative(v) {
-                return bad("loops", field, "must be a finite number >= 0");
-            }
         }
         if !non_negative(self.loops.wide_max_window_m) || self.loops.wide_max_window_m > 100.0 {
             return bad("loops", "wide_max_window_m", "must be in [0, 100] metres");
