@@ -64,8 +64,11 @@ def parse_seeds(text: str) -> List[int]:
     return [int(s) for s in text.split(",")]
 
 
-def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out: Path) -> Dict:
-    """Writes the team folder `out/team` and the answer keys; returns what was built."""
+def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out: Path, robotseen: bool = True) -> Dict:
+    """Writes the team folder `out/team` and the answer keys; returns what was built.
+    Without `robotseen`, the robots' files have no ROBOTSEEN line (the relations still
+    set the clocks, and stay out of the answer key): the robots can join only where
+    their maps overlap."""
     lines = [ln.split() for ln in open_text(log) if ln.startswith(("FLASER", "ODOM"))]
     scans = [k for k, f in enumerate(lines) if f[0] == "FLASER"]
     stamps = [float(lines[k][-3]) for k in scans]
@@ -153,7 +156,7 @@ def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out:
                 laser = tuple(float(v) for v in f[2 + n: 2 + n + 3])
                 g[2 + n: 2 + n + 3] = [f"{v:.6f}" for v in in_frame(frame, laser)]
             rows.append(" ".join(g))
-            for name, x, y, yaw in after.get(li, []):
+            for name, x, y, yaw in (after.get(li, []) if robotseen else []):
                 rows.append(f"ROBOTSEEN {name} {x:.6f} {y:.6f} {yaw:.6f} {t:.6f} realteam {t:.6f}")
         (team / f"robot{k}.clf").write_text("\n".join(rows) + "\n", encoding="utf-8")
     (team / "team.toml").write_text('origin = "robot0"\n', encoding="utf-8")
@@ -170,6 +173,27 @@ def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out:
         "key": relations[np.sort(key)],
         "cross": relations[np.sort(cross)] if len(cross) else np.zeros((0, 5)),
     }
+
+
+def add_foreign(team: Path, log: Path, pieces: int, meet_m: float, out: Path, start_s: float) -> List[str]:
+    """Robots `other0` ... from another log (another building), cut the same way and
+    without ROBOTSEEN lines, their clocks moved to start at `start_s`, added to the
+    team folder: none of them may join. Returns their names."""
+    stem = log.name.split(".")[0]
+    built = build_team(log, log.with_name(stem + ".relations"), pieces, meet_m, out / "foreign", robotseen=False)
+    files = [built["team"] / f"robot{k}.clf" for k in range(pieces)]
+    first = min(float(ln.split()[-3]) for f in files for ln in f.read_text(encoding="utf-8").splitlines()[:1])
+    names = []
+    for k, f in enumerate(files):
+        rows = []
+        for ln in f.read_text(encoding="utf-8").splitlines():
+            g = ln.split()
+            t = float(g[-3]) - first + start_s
+            g[-3] = g[-1] = f"{t:.6f}"
+            rows.append(" ".join(g))
+        (team / f"other{k}.clf").write_text("\n".join(rows) + "\n", encoding="utf-8")
+        names.append(f"other{k}")
+    return names
 
 
 def combined_trajectory(run_dir: Path, shifts: Dict[str, float]) -> Tuple[np.ndarray, np.ndarray]:
@@ -201,14 +225,24 @@ def main() -> int:
     ap.add_argument("--seeds", default="1-6", help="e.g. 1-6 or 1,3")
     ap.add_argument("--config", type=Path, help="config for both `fleetslam team` and `fleetslam map`")
     ap.add_argument("--no-single", action="store_true", help="skip the single-robot runs")
+    ap.add_argument("--no-robotseen", action="store_true", help="leave every ROBOTSEEN line out: the robots join only "
+                    "where their maps overlap")
+    ap.add_argument("--foreign", type=Path, metavar="LOG", help="also add robots cut from this log of another building "
+                    "(as many as --foreign-pieces, no ROBOTSEEN lines): a join of any of them is a false join")
+    ap.add_argument("--foreign-pieces", type=int, default=2)
     ap.add_argument("-o", "--output", type=Path, required=True)
     args = ap.parse_args()
     out = args.output
     stem = args.log.name.split(".")[0]
     relations = args.relations or args.log.with_name(stem + ".relations")
-    built = build_team(args.log, relations, args.pieces, args.meet, out)
+    built = build_team(args.log, relations, args.pieces, args.meet, out, robotseen=not args.no_robotseen)
     print(f"{stem} as {args.pieces} robots ({', '.join(f'{s:.0f}' for s in built['pieces_s'])} s), "
-          f"{built['encounters']} encounters; answer key {len(built['key'])} relations, {len(built['cross'])} across robots")
+          f"{built['encounters']} encounters{' (left out: no ROBOTSEEN lines)' if args.no_robotseen else ''}; answer key {len(built['key'])} relations, {len(built['cross'])} across robots")
+    foreign: List[str] = []
+    if args.foreign:
+        start = min(float(ln.split()[-3]) for ln in (built["team"] / "robot0.clf").read_text(encoding="utf-8").splitlines()[:1])
+        foreign = add_foreign(built["team"], args.foreign, args.foreign_pieces, args.meet, out, start)
+        print(f"with {len(foreign)} robots from {args.foreign.name} (another building): {', '.join(foreign)}")
     config = ["--config", str(args.config)] if args.config else []
     rows = []
     for seed in parse_seeds(args.seeds):
@@ -219,7 +253,11 @@ def main() -> int:
         every = evaluate_relations(t, p, built["key"][:, :5])
         cross = evaluate_relations(t, p, built["cross"][:, :5])
         row = {"seed": seed, "all_m": every.translation_mean_m, "cross_m": cross.translation_mean_m,
-               "covered": every.matched / max(every.total, 1), "joined": sum(r["joined"] for r in run["robots"].values()),
+               "covered": every.matched / max(every.total, 1),
+               "joined": sum(r["joined"] for n, r in run["robots"].items() if n not in foreign),
+               "false_joins": sum(run["robots"][n]["joined"] for n in foreign),
+               "overlap_secs": sum(r["overlap"]["secs"] for r in run["robots"].values()),
+               "mapping_secs": run["timings"]["mapping_secs"],
                "wall_s": wall, "loops": run.get("loops")}
         if not args.no_single:
             single_dir = out / f"single-seed{seed}"
@@ -230,7 +268,8 @@ def main() -> int:
         rows.append(row)
         loops = row["loops"] or {}
         print(f"seed {seed}: all {row['all_m']:.3f} m, cross-robot {row['cross_m']:.3f} m, covered {100 * row['covered']:.0f}%, "
-              f"{row['joined']}/{args.pieces} joined, {wall:.1f} s"
+              f"{row['joined']}/{args.pieces} joined" + (f", {row['false_joins']}/{len(foreign)} false joins" if foreign else "")
+              + f", {wall:.1f} s (overlap search {row['overlap_secs']:.1f} s of {row['mapping_secs']:.1f} s mapping)"
               + (f"; single {row['single_m']:.3f} m (cross {row['single_cross_m']:.3f}), ratio {row['all_m'] / row['single_m']:.2f} / "
                  f"{row['cross_m'] / row['single_m']:.2f}" if "single_m" in row else "")
               + (f"; edges: loops {loops.get('loop_edges')}, across {loops.get('cross_robot_edges')}, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -146,9 +147,16 @@ def test_team_bag_topic_names_can_be_given(tmp_path):
     flags = ["--scan-topic", names.scan, "--odom-topic", names.odom, "--detections-topic", names.detections]
     assert main(["team", str(bag), "-o", str(tmp_path / "out"), *flags, *args]) == 0
     assert joined(tmp_path / "out") == {"a": True, "b": True}
-    # Without the detections' name, b is never seen and never joins.
+    # Without the detections' name, b is never seen: it joins only where its scans fit
+    # the map, and not at all with that off.
     assert main(["team", str(bag), "-o", str(tmp_path / "no-seen"), *flags[:4], *args]) == 0
-    assert joined(tmp_path / "no-seen") == {"a": True, "b": False}
+    run = json.loads((tmp_path / "no-seen" / "run.json").read_text())
+    assert run["robots"]["b"]["joined_how"] == "overlap", run["robots"]["b"]
+    no_overlap = tmp_path / "no-overlap.toml"
+    no_overlap.write_text("[team]\njoin_by_overlap = false\n")
+    assert main(["team", str(bag), "-o", str(tmp_path / "no-seen-2"), *flags[:4], *args,
+                 "--config", str(no_overlap)]) == 0
+    assert joined(tmp_path / "no-seen-2") == {"a": True, "b": False}
     # A pattern without {robot}, or patterns for a folder, are usage errors.
     assert main(["team", str(bag), "-o", str(tmp_path / "x"), "--scan-topic", "/scan", "-q"]) == 2
     assert main(["team", str(team), "-o", str(tmp_path / "x"), "--scan-topic", "/{robot}/scan", "-q"]) == 2

@@ -139,9 +139,12 @@ def test_bad_team_folders_get_clear_messages(team_dir: Path, tmp_path: Path) -> 
 
 
 def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
+    # The two robots share a room: without this, b joins where its scans fit a's map.
+    no_overlap = tmp_path / "no-overlap.toml"
+    no_overlap.write_text("[team]\njoin_by_overlap = false\n")
     # A detection naming a robot that is not in the team.
     unknown = write_team(tmp_path / "unknown", observed="zed")
-    r = run_cli("team", str(unknown), "-o", str(tmp_path / "o1"), "--particles", "5")
+    r = run_cli("team", str(unknown), "-o", str(tmp_path / "o1"), "--particles", "5", "--config", str(no_overlap))
     assert r.returncode == 0, r.stderr
     assert "zed" in r.stderr and "not a robot of the team" in r.stderr
     assert "b: never joined" in r.stderr
@@ -169,7 +172,7 @@ def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
     # Logs with no overlap in time (b starts after a ends): the encounter finds no
     # scan of b near it and b never joins.
     apart = write_team(tmp_path / "apart", lag_s=1000.0, seen_at_scan=60)
-    r = run_cli("team", str(apart), "-o", str(tmp_path / "o3"), "--particles", "5")
+    r = run_cli("team", str(apart), "-o", str(tmp_path / "o3"), "--particles", "5", "--config", str(no_overlap))
     assert r.returncode == 0, r.stderr
     assert "b has no scan within" in r.stderr and "b: never joined" in r.stderr
 

@@ -17,6 +17,13 @@ its door at x = 5.45 and the top-right room (x 29.7-36) its door at x = 30.65.
   once; robot1 drives to robot0 and is seen there ~50 s later. robot2 meets nobody
   else, so it can join only through robot1's acausal instance.
 
+- Without a detector (``[detector] range_m = 0``): the simulator's own team, whose
+  robots join where their scans fit the map (``[team] join_by_overlap``), and a
+  robot of another floor plan beside the relay's robot0, which must never join.
+
+The encounter tests turn the joins by overlap off (``run_team``'s ``overlap``): they
+check the paper's joins, which a join by overlap would otherwise come before.
+
 Bounds (ATE, map precision and recall) come from runs of these teams with team seeds
 1-6 at ``PARTICLES`` particles (the numbers are in the comments beside them): a bound
 that only held for the one seed the tests use would break on any harmless change to
@@ -123,9 +130,13 @@ def simulate(folder: Path, config: str) -> Path:
     return data
 
 
-def run_team(data: Path, out: Path, mode: str, seed: int = TEAM_SEED) -> Dict:
+def run_team(data: Path, out: Path, mode: str, seed: int = TEAM_SEED, overlap: bool = False) -> Dict:
+    """`fleetslam team` at PARTICLES; joins by map overlap only with `overlap`."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    config = out.parent / f"{out.name}-config.toml"
+    config.write_text(f"[team]\njoin_by_overlap = {'true' if overlap else 'false'}\n")
     r = run_cli("team", str(data), "-o", str(out), "--particles", str(PARTICLES), "--seed", str(seed),
-                "--mode", mode, "-q")
+                "--mode", mode, "--config", str(config), "-q")
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr and "panicked" not in r.stderr, r.stderr
     run = json.loads((out / "run.json").read_text())
@@ -354,6 +365,69 @@ def test_fig8_join_mode_never_joins_robot2(fig8: Path, tmp_path: Path) -> None:
     for i, name in enumerate(["robot0", "robot1"]):
         assert ev.robots[name].ate_rmse_m < FIG8_ATE_BOUND_M["join"][i], (name, ev.robots[name].ate_rmse_m)
     check_map(ev, FIG8_MAP_BOUND["join"], "fig8, join")
+
+
+# --------------------------------------------------------------------------
+# No detector: joins where the scans fit the map
+
+#: The simulator's own team (4 robots in two pairs far apart, wandering) without a
+#: detector, for 300 s: its robots come into the mapped part from other rooms, where
+#: the relay's meet in bare corridors, which fit anywhere along themselves.
+BLIND_DURATION_S = 300.0
+#: Team ATE bound (m) by the rule above. Measured, team seeds 1-6: 0.054 0.099 0.070
+#: 0.075 0.053 0.042 m, every robot joined by overlap at every seed.
+BLIND_ATE_BOUND_M = 0.15
+NO_DETECTOR = "\n[detector]\nrange_m = 0.0\n"
+
+
+@pytest.fixture(scope="module")
+def blind_team(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("blind_team")
+    data = simulate(folder, f"[sim]\nseed = {SIM_SEED}\nduration_s = {BLIND_DURATION_S}\n" + NO_DETECTOR)
+    assert sightings(data) == []
+    return data
+
+
+def test_robots_without_a_detector_join_where_their_scans_fit_the_map(blind_team: Path, tmp_path: Path) -> None:
+    names = [f"robot{i}" for i in range(4)]
+    out = tmp_path / "out"
+    run = run_team(blind_team, out, "virtual", overlap=True)
+    ev = check_virtual(blind_team, out, run, names)
+    assert run["robots"]["robot0"]["joined_how"] == "origin"
+    rows = [e for e in encounters(out) if e["via"] == "overlap"]
+    for name in names[1:]:
+        r = run["robots"][name]
+        assert r["joined_how"] == "overlap" and r["via"] == "overlap" and r["joined_by"] is None, (name, r)
+        o = r["overlap"]
+        assert o["tries"] >= o["matches"] >= run["config"]["team"]["overlap_verify"] and o["secs"] > 0.0, (name, o)
+        assert o["match"]["score"] >= run["config"]["team"]["overlap_min_score"], (name, o)
+        assert o["match"]["near"] in names and o["match"]["near"] != name, (name, o)
+        # encounters.csv has the join, at its time, with its score.
+        row = [e for e in rows if e["observed"] == name]
+        assert len(row) == 1 and row[0]["outcome"] == "joined" and row[0]["observer"] == o["match"]["near"], (name, row)
+        assert float(row[0]["stamp"]) == pytest.approx(r["joined_at"], abs=1e-6)
+        assert float(row[0]["score"]) == pytest.approx(o["match"]["score"], abs=1e-4)
+    assert ev.team_ate_rmse_m < BLIND_ATE_BOUND_M, ev.team_ate_rmse_m
+    # Turned off, nobody joins.
+    run = run_team(blind_team, tmp_path / "off", "virtual", overlap=False)
+    assert [n for n, r in run["robots"].items() if r["joined"]] == ["robot0"], run["robots"]
+
+
+def test_a_robot_in_another_building_never_joins_by_overlap(tmp_path: Path) -> None:
+    # robot0's relay route in SIM_SEED's world; robot1 from another seed's floor plan.
+    data = simulate(tmp_path / "a", sim_config(RELAY_DURATION_S[2], RELAY_STARTS[:2], RELAY_ROUTES[:2]) + NO_DETECTOR)
+    other = tmp_path / "b"
+    other.mkdir()
+    (other / "sim_in.toml").write_text(f"[sim]\nseed = {SIM_SEED + 1}\nrobots = 1\nduration_s = {RELAY_DURATION_S[2]}\n"
+                                       + NO_DETECTOR)
+    r = run_cli("simulate", "-o", str(other / "data"), "--config", str(other / "sim_in.toml"), "-q")
+    assert r.returncode == 0, r.stderr
+    assert (other / "data" / "truth" / "map.pgm").read_bytes() != (data / "truth" / "map.pgm").read_bytes()
+    (data / "robot1.clf").write_text((other / "data" / "robot0.clf").read_text())
+    run = run_team(data, tmp_path / "out", "virtual", overlap=True)
+    r1 = run["robots"]["robot1"]
+    assert not r1["joined"] and r1["overlap"]["tries"] > 10, r1
+    assert not [e for e in encounters(tmp_path / "out") if e["via"] == "overlap"]
 
 
 # --------------------------------------------------------------------------

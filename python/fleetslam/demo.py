@@ -72,7 +72,8 @@ def run_demo(outdir: Path, *, config_path: Optional[Path] = None, particles: Opt
     first = min(r["first_stamp"] for r in s["robots"].values())
     for name, r in s["robots"].items():
         e = ev.robots.get(name)
-        how = {"origin": "seeds the map", "known": "known pose"}.get(r["via"] or "", f"seen by {r['joined_by']} ({r['via']} instance)")
+        how = {"origin": "seeds the map", "known": "known pose", "overlap": "its scans fit the map"}.get(
+            r["via"] or "", f"seen by {r['joined_by']} ({r['via']} instance)")
         at = f"{r['joined_at'] - first:.1f} s" if r["joined"] else "-"
         lines.append(
             f"| {name} | {'yes' if r['joined'] else 'no'} | {how if r['joined'] else '-'} | {at} | "

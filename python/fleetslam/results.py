@@ -5,6 +5,7 @@ measures run.json shares (timings, peak RSS)."""
 from __future__ import annotations
 
 import csv
+import math
 import json
 import platform
 import resource
@@ -17,7 +18,7 @@ import numpy as np
 from fleetslam.io import write_map, write_tum
 
 #: encounters.csv's columns.
-ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome"]
+ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome", "via", "score"]
 
 
 def log_odds_to_probability(log_odds: np.ndarray) -> np.ndarray:
@@ -65,13 +66,32 @@ def write_team_trajectories(outdir: Path, mapper, reports: Sequence[Dict[str, An
 
 
 def write_encounters(path: Path, encounters: List[Dict[str, Any]]) -> None:
-    """encounters.csv: every detection, what became of it, and which instance met it."""
+    """encounters.csv: every detection, what became of it, and which instance met it;
+    and every join by map overlap (`via` overlap: the observer is the robot whose scan
+    lay nearest the match, x, y, theta the joined robot in that scan's frame, and
+    `score` the match's)."""
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(ENCOUNTER_FIELDS)
         for e in encounters:
+            score = e.get("score")
             w.writerow([f"{e['stamp']:.6f}", e["observer"], e["observed"], f"{e['x']:.4f}", f"{e['y']:.4f}",
-                        f"{e['theta']:.4f}", e["instance"], e["outcome"]])
+                        f"{e['theta']:.4f}", e["instance"], e["outcome"], e.get("via", "encounter"),
+                        "" if score is None else f"{score:.4f}"])
+
+
+def overlap_rows(reports: List[dict]) -> List[dict]:
+    """encounters.csv's rows of the joins by map overlap, as encounters from the robot
+    whose scan lay nearest the match."""
+    rows = []
+    for r in reports:
+        m = r["overlap_match"]
+        if r["via"] != "overlap" or m is None:
+            continue
+        x, y, theta = m["in_near"] or (math.nan, math.nan, math.nan)
+        rows.append({"stamp": r["joined_at"], "observer": m["near"] or "", "observed": r["name"], "x": x, "y": y,
+                     "theta": theta, "instance": "", "outcome": "joined", "via": "overlap", "score": m["score"]})
+    return rows
 
 
 def write_run_json(path: Path, summary: Dict[str, Any]) -> None:

@@ -31,8 +31,8 @@ from fleetslam.config import parse_toml, tomllib
 from fleetslam.io import FormatError, write_map
 from fleetslam.io.teamfolder import team_logs
 from fleetslam.pipeline import MapResult, progress_bar
-from fleetslam.results import (log_odds_to_probability, peak_rss_bytes, run_timings, write_config, write_encounters,
-                               write_mapper_map, write_run_json, write_team_trajectories)
+from fleetslam.results import (log_odds_to_probability, overlap_rows, peak_rss_bytes, run_timings, write_config,
+                               write_encounters, write_mapper_map, write_run_json, write_team_trajectories)
 
 #: Events (scans and detections of all robots) handed to the engine per call.
 CHUNK_EVENTS = 200
@@ -239,7 +239,7 @@ def run_team(
         stamps, _ = trajectories[name]
         causal, acausal = mapper.instance_paths(r)
         paths[name] = [(kind, p[:, :2]) for kind, p in (("causal", causal), ("acausal", acausal)) if len(p) > 1]
-        split = report["joined_at"] if report["via"] in ("causal", "acausal") and config["team"]["mode"] == "virtual" else None
+        split = report["joined_at"] if report["via"] not in ("origin", "known") and config["team"]["mode"] == "virtual" else None
         spans[name] = _spans(stamps, split)
 
     prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
@@ -255,12 +255,13 @@ def run_team(
         f"{config['filter']['particles']} particles",
         colors=colors,
     )
+    encounters = encounters + overlap_rows(reports)
     write_encounters(outdir / "encounters.csv", encounters)
     plot_encounter_diagram(
         outdir / "encounters.png",
         [{"name": r["name"], "first_stamp": r["first_stamp"], "last_stamp": r["last_stamp"], "in_map": spans.get(r["name"], [])}
          for r in reports],
-        [e for e in encounters if e["observed"] in names and e["observed"] != e["observer"]],
+        [e for e in encounters if e["observed"] in names and e["observer"] in names and e["observed"] != e["observer"]],
         title=f"{team.folder.name}: encounters",
         colors=colors,
     )
@@ -300,6 +301,9 @@ def run_team(
             "joined_at": r["joined_at"],
             "joined_by": r["joined_by"],
             "via": r["via"],
+            "joined_how": join_how(r),
+            "overlap": {"tries": r["overlap_tries"], "matches": r["overlap_matches"], "secs": r["overlap_secs"],
+                        "headings_searched": r["overlap_headings"], "match": r["overlap_match"]},
             "scans": r["scans"],
             "scans_in_map": r["scans_in_map"],
             "filter_updates": r["updates"],
@@ -307,7 +311,8 @@ def run_team(
             "last_stamp": r["last_stamp"],
             "in_map_span": [spans[r["name"]][0][0], spans[r["name"]][-1][1]] if spans.get(r["name"]) else None,
         }
-    counts = {o: sum(1 for e in encounters if e["outcome"] == o) for o in ("joined", "ignored", "weighed", "unused")}
+    detections = [e for e in encounters if e.get("via", "encounter") == "encounter"]
+    counts = {o: sum(1 for e in detections if e["outcome"] == o) for o in ("joined", "ignored", "weighed", "unused")}
     summary = {
         "fleetslam_version": __version__,
         "command": "team",
@@ -379,6 +384,12 @@ def write_team_mcap(out: Path, mapper, reports, prob, resolution_m, origin_xy) -
     write_results_mcap(out, prob, resolution_m, origin_xy, paths, transforms=transforms)
 
 
+def join_how(report: dict) -> str | None:
+    """How a robot joined: "origin", "known", "encounter" or "overlap" (None: it did not)."""
+    via = report["via"]
+    return "encounter" if via in ("causal", "acausal") else via
+
+
 def print_summary(result: MapResult, file=sys.stderr) -> None:
     s = result.summary
     t = s["timings"]
@@ -390,12 +401,14 @@ def print_summary(result: MapResult, file=sys.stderr) -> None:
     )
     for name, r in s["robots"].items():
         if r["joined"]:
-            how = "origin" if r["via"] == "origin" else ("known pose" if r["via"] == "known" else
-                                                         f"seen by {r['joined_by']} ({r['via']}) at {r['joined_at']:.1f} s")
+            how = {"origin": "origin", "known": "known pose",
+                   "overlap": f"its scans fit the map at {r['joined_at']:.1f} s, score {(r['overlap']['match'] or {}).get('score', 0):.2f}",
+                   }.get(r["via"], f"seen by {r['joined_by']} ({r['via']}) at {r['joined_at']:.1f} s")
             share = 100.0 * r["scans_in_map"] / r["scans"] if r["scans"] else 0.0
             print(f"  {name}: joined ({how}); {r['scans_in_map']}/{r['scans']} scans in the map ({share:.0f}%)", file=file)
         else:
-            print(f"  {name}: never joined (no usable encounter with a robot in the map); its data is not in the map", file=file)
+            print(f"  {name}: never joined (no usable encounter with a robot in the map, and its scans fit the map nowhere "
+                  f"in {r['overlap']['tries']} tries); its data is not in the map", file=file)
     for w in s["warnings"][:MAX_PRINTED_WARNINGS]:
         print(f"  warning: {w}", file=file)
     if len(s["warnings"]) > MAX_PRINTED_WARNINGS:

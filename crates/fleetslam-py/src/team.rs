@@ -264,8 +264,28 @@ impl PyTeamMapper {
                     Via::Encounter { observer, instance, encounter } => {
                         (Some(j.stamp_secs), Some(names[*observer].clone()), Some(instance.name()), Some(*encounter))
                     }
+                    Via::Overlap(o) => {
+                        let m = PyDict::new_bound(py);
+                        m.set_item("score", o.score)?;
+                        m.set_item("quality", o.quality)?;
+                        m.set_item("sigma_xy_m", o.sigma_xy_m)?;
+                        m.set_item("sigma_theta_rad", o.sigma_theta_rad)?;
+                        m.set_item("near", o.anchor.map(|(q, _, _)| names[q].clone()))?;
+                        // The matched pose in the frame of that robot's nearest scan.
+                        let z = o.anchor.map(|(_, _, z)| (z.x, z.y, z.theta));
+                        m.set_item("in_near", z)?;
+                        d.set_item("overlap_match", m)?;
+                        (Some(j.stamp_secs), None, Some("overlap"), None)
+                    }
                 },
             };
+            if !matches!(r.join.as_ref().map(|j| &j.via), Some(Via::Overlap(_))) {
+                d.set_item("overlap_match", py.None())?;
+            }
+            d.set_item("overlap_tries", r.overlap_tries)?;
+            d.set_item("overlap_matches", r.overlap_matches)?;
+            d.set_item("overlap_secs", r.overlap_secs)?;
+            d.set_item("overlap_headings", r.overlap_headings)?;
             d.set_item("joined_at", at)?;
             d.set_item("joined_by", by)?;
             d.set_item("via", via)?;

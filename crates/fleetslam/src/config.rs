@@ -225,10 +225,30 @@ impl Config {
             ("join_time_s", self.team.join_time_s),
             ("detection_mask_s", self.team.detection_mask_s),
             ("robot_speed_mps", self.team.robot_speed_mps),
+            ("overlap_span_m", self.team.overlap_span_m),
+            ("overlap_exclusion_m", self.team.overlap_exclusion_m),
         ] {
             if !non_negative(v) {
                 return bad("team", field, "must be a finite number >= 0");
             }
+        }
+        for (field, v) in [
+            ("overlap_min_score", self.team.overlap_min_score),
+            ("overlap_min_quality", self.team.overlap_min_quality),
+            ("overlap_max_conflict", self.team.overlap_max_conflict),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad("team", field, "must be in [0, 1]");
+            }
+        }
+        if !(self.team.overlap_margin >= 0.0 && self.team.overlap_margin < 1.0) {
+            return bad("team", "overlap_margin", "must be in [0, 1)");
+        }
+        if self.team.overlap_every == 0 {
+            return bad("team", "overlap_every", "must be at least 1");
+        }
+        if !(1..=20).contains(&self.team.overlap_verify) {
+            return bad("team", "overlap_verify", "must be in [1, 20]");
         }
         Ok(())
     }
@@ -689,6 +709,26 @@ pub struct TeamConfig {
     /// noise from team.toml, tempered by `[sensor] likelihood_scale`). Off by
     /// default: the paper ignores them (they are recorded either way).
     pub encounter_updates: bool,
+    /// A robot that no robot in the map has seen joins where its recent scans fit the
+    /// map the joined robots drew (`team/overlap.rs`): tried every `overlap_every`
+    /// kept scans on its last `overlap_span_m` of travel. A match counts when it
+    /// scores at least `overlap_min_score` (mean coarse score of its points), no
+    /// place `overlap_exclusion_m` or more away scores within `overlap_margin` (a
+    /// fraction) of it, and the fine match fits (`overlap_min_quality`, the share
+    /// of points on the map's walls); `overlap_verify` counted matches in a row
+    /// that agree join the robot.
+    pub join_by_overlap: bool,
+    pub overlap_every: u32,
+    pub overlap_span_m: f64,
+    pub overlap_min_score: f64,
+    pub overlap_margin: f64,
+    pub overlap_exclusion_m: f64,
+    pub overlap_min_quality: f64,
+    /// A match counts only if the map contradicts at most this share of its beams:
+    /// an end point where the map has seen free space, or a beam through a wall of
+    /// the map (a room like another, but another).
+    pub overlap_max_conflict: f64,
+    pub overlap_verify: u32,
 }
 
 impl Default for TeamConfig {
@@ -702,6 +742,15 @@ impl Default for TeamConfig {
             detection_mask_s: 1.0,
             robot_speed_mps: 0.5,
             encounter_updates: false,
+            join_by_overlap: true,
+            overlap_every: 20,
+            overlap_span_m: 3.0,
+            overlap_min_score: 0.7,
+            overlap_margin: 0.1,
+            overlap_exclusion_m: 1.0,
+            overlap_min_quality: 0.8,
+            overlap_max_conflict: 0.1,
+            overlap_verify: 3,
         }
     }
 }

@@ -85,7 +85,7 @@ pub struct Relation {
     pub sigma_theta_rad: f64,
 }
 
-type Mat3 = [[f64; 3]; 3];
+pub(crate) type Mat3 = [[f64; 3]; 3];
 const ZERO3: Mat3 = [[0.0; 3]; 3];
 
 /// `z` is node b's pose in node a's frame; `info` weighs the residual
@@ -1079,7 +1079,7 @@ fn add_vec(a: &mut [f64; 3], b: &[f64; 3]) {
     }
 }
 
-fn inverse3(m: &Mat3) -> Option<Mat3> {
+pub(crate) fn inverse3(m: &Mat3) -> Option<Mat3> {
     let c00 = m[1][1] * m[2][2] - m[1][2] * m[2][1];
     let c01 = m[1][2] * m[2][0] - m[1][0] * m[2][2];
     let c02 = m[1][0] * m[2][1] - m[1][1] * m[2][0];

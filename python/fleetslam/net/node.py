@@ -46,8 +46,8 @@ from fleetslam.config import parse_toml
 from fleetslam.io import FormatError
 from fleetslam.net import ZenohMissing, wire
 from fleetslam.net.store import RobotLog
-from fleetslam.results import (log_odds_to_probability, peak_rss_bytes, write_config, write_encounters, write_mapper_map,
-                               write_run_json, write_team_trajectories)
+from fleetslam.results import (log_odds_to_probability, overlap_rows, peak_rss_bytes, write_config, write_encounters,
+                               write_mapper_map, write_run_json, write_team_trajectories)
 
 #: Events handed to the team filter per call, between checks of the cycle's time.
 STEP_EVENTS = 10
@@ -576,8 +576,10 @@ class Node:
         return out
 
     def _encounters(self) -> List[Dict[str, Any]]:
+        """The encounters that joined or weighed, and the joins by map overlap."""
+        rows = self.mapper.encounters() + overlap_rows(self.mapper.reports())
         return [{k: e[k] for k in ("stamp", "observer", "observed", "instance", "outcome")}
-                for e in self.mapper.encounters() if e["outcome"] in ("joined", "weighed")]
+                for e in rows if e["outcome"] in ("joined", "weighed")]
 
     def _publish_results(self) -> None:
         log_odds, resolution_m, origin_xy = self.mapper.map_log_odds()
@@ -632,7 +634,7 @@ class Node:
 
             write_team_mcap(self.opts.bag_out, self.mapper, self.mapper.reports(), prob, resolution_m, origin_xy)
         write_team_trajectories(self.outdir, self.mapper, self.mapper.reports())
-        write_encounters(self.outdir / "encounters.csv", self.mapper.encounters())
+        write_encounters(self.outdir / "encounters.csv", self.mapper.encounters() + overlap_rows(self.mapper.reports()))
 
     def close(self) -> None:
         self._drop_loop_job()

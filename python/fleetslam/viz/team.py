@@ -194,8 +194,10 @@ def plot_encounter_diagram(
     bars (causal solid, acausal hatched and lighter). ``encounters``: dicts
     ``{"stamp", "observer", "observed", "outcome"}``, outcome joined, ignored
     or unused, each a vertical line between the two robots' lines; the
-    encounters that joined a robot have filled circles. Time is in seconds
-    from the team's first stamp.
+    encounters that joined a robot have filled circles. A join by map overlap
+    (``"via": "overlap"``, the observer the robot whose scan lay nearest the
+    match) is a dashed line with filled diamonds. Time is in seconds from the
+    team's first stamp.
     """
     if not robots:
         raise ValueError("robots is empty: nothing to draw")
@@ -228,6 +230,7 @@ def plot_encounter_diagram(
     # Each encounter a vertical line between its two robots, ends marked; drawn one
     # collection per outcome (an hour's team has thousands of encounters).
     segments: Dict[str, List[Tuple[Tuple[float, float], Tuple[float, float]]]] = {outcome: [] for outcome in OUTCOMES}
+    overlaps: List[Tuple[Tuple[float, float], Tuple[float, float]]] = []
     for encounter in encounters:
         observer, observed = str(encounter["observer"]), str(encounter["observed"])
         outcome = str(encounter["outcome"])
@@ -237,7 +240,8 @@ def plot_encounter_diagram(
         if outcome not in OUTCOMES:
             raise ValueError(f"encounter at {encounter['stamp']}: outcome must be one of {OUTCOMES}, got {outcome!r}")
         x = float(encounter["stamp"]) - t0
-        segments[outcome].append(((x, row[observer]), (x, row[observed])))
+        line = ((x, row[observer]), (x, row[observed]))
+        (overlaps if encounter.get("via") == "overlap" else segments[outcome]).append(line)
     for outcome, lines in segments.items():
         if not lines:
             continue
@@ -250,6 +254,12 @@ def plot_encounter_diagram(
         ax.plot(ends[:, 0], ends[:, 1], "o", markersize=7 if joined else 4,
                 markerfacecolor="0.35" if joined else "white", markeredgecolor=style[1],
                 markeredgewidth=0.9, linestyle="none", zorder=4 + on_top)
+
+    if overlaps:
+        ax.add_collection(LineCollection(overlaps, linestyles="dashed", colors="#D55E00", linewidths=1.4, zorder=3.5))
+        ends = np.asarray(overlaps, dtype=float).reshape(-1, 2)
+        ax.plot(ends[:, 0], ends[:, 1], "D", markersize=6, markerfacecolor="#D55E00", markeredgecolor="#D55E00",
+                linestyle="none", zorder=4.5)
 
     ax.set_yticks([row[name] for name in names])
     ax.set_yticklabels(names)
@@ -268,6 +278,9 @@ def plot_encounter_diagram(
         Line2D([], [], color="0.45", linewidth=0.8, marker="o", markersize=4, markerfacecolor="white", label="ignored"),
         Line2D([], [], color="0.45", linewidth=0.8, linestyle=":", marker="o", markersize=4, markerfacecolor="white", label="unused"),
     ]
+    if overlaps:
+        legend.append(Line2D([], [], color="#D55E00", linewidth=1.4, linestyle="--", marker="D", markersize=6,
+                             markerfacecolor="#D55E00", label="joined by map overlap"))
     if any(str(e["outcome"]) == "weighed" for e in encounters):
         legend.append(Line2D([], [], color="#0072B2", linewidth=0.8, marker="o", markersize=4, markerfacecolor="white",
                              label="weighed the particles"))

@@ -415,8 +415,8 @@ pub fn select_points(scan: &PreparedScan, config: &LodometryConfig) -> Vec<(f64,
     out
 }
 
-/// At most `max` points, evenly spread over the input.
-pub(crate) fn every_nth(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+/// At most `max` points (or anything), evenly spread over the input.
+pub(crate) fn every_nth<T: Copy>(points: &[T], max: usize) -> Vec<T> {
     if points.len() <= max || max == 0 {
         return points.to_vec();
     }

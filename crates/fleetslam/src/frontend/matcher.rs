@@ -150,7 +150,7 @@ pub struct WideMatch {
 /// The field's scores with, at level h, the largest score of the 2ʰ × 2ʰ cells whose
 /// corner is each cell: an upper bound of any candidate's score over a block of
 /// translations (Cartographer's precomputation grids, Hess et al. 2016).
-struct ScorePyramid {
+pub struct ScorePyramid {
     width: i64,
     height: i64,
     /// Level h is (width + 2ʰ − 1) × (height + 2ʰ − 1), cell (x, y) at
@@ -159,7 +159,8 @@ struct ScorePyramid {
 }
 
 impl ScorePyramid {
-    fn new(field: &SurfaceField, depth: u32) -> Self {
+    /// The pyramid of `field` up to level `depth` (blocks of 2^depth cells).
+    pub fn new(field: &SurfaceField, depth: u32) -> Self {
         let (width, height) = (field.width() as i64, field.height() as i64);
         let mut pyramid = ScorePyramid { width, height, levels: vec![field.scores().to_vec()] };
         for h in 1..=depth {
@@ -182,6 +183,16 @@ impl ScorePyramid {
         pyramid
     }
 
+    /// The top level.
+    pub fn depth(&self) -> u32 {
+        self.levels.len() as u32 - 1
+    }
+
+    /// The depth that leaves a few blocks across a window of `cells` at the top.
+    pub fn depth_for(cells: i64) -> u32 {
+        ((cells as f64 / 4.0).log2().ceil().max(0.0) as u32).min(8)
+    }
+
     /// The largest score over cells [x, x + 2ʰ) × [y, y + 2ʰ) (0 off the field).
     #[inline]
     fn at(&self, h: u32, x: i64, y: i64) -> f32 {
@@ -192,6 +203,24 @@ impl ScorePyramid {
             return 0.0;
         }
         self.levels[h as usize][(v * w + u) as usize]
+    }
+
+    /// The sum of `at(h, x + dx, y + dy)` over the cells, in their order.
+    #[inline]
+    fn sum(&self, h: u32, cells: &[(i64, i64)], dx: i64, dy: i64) -> f64 {
+        let size = 1i64 << h;
+        let (w, hh) = ((self.width + size - 1) as u64, (self.height + size - 1) as u64);
+        let level = &self.levels[h as usize];
+        let (ox, oy) = (dx + size - 1, dy + size - 1);
+        let mut sum = 0.0f64;
+        for &(x, y) in cells {
+            // One unsigned compare per axis: a negative coordinate wraps past the end.
+            let (u, v) = ((x + ox) as u64, (y + oy) as u64);
+            if u < w && v < hh {
+                sum += f64::from(level[(v * w + u) as usize]);
+            }
+        }
+        sum
     }
 }
 
@@ -223,30 +252,61 @@ pub fn branch_and_bound_search(
     exclusion_m: f64,
     runner_up_fraction: f64,
 ) -> Option<WideMatch> {
-    let res = field.resolution_m();
-    let n = (window.linear_m / res).ceil().max(0.0) as i64;
-    let na = (window.angular_rad / angle_step_rad).ceil().max(0.0) as i64;
+    let n = (window.linear_m / field.resolution_m()).ceil().max(0.0) as i64;
     if points_in_robot.is_empty() || field.width() == 0 || field.height() == 0 {
         return None;
     }
-    // The depth that leaves a few blocks across the window at the top.
-    let depth = (((2 * n + 1) as f64 / 4.0).log2().ceil().max(0.0) as u32).min(8);
-    let pyramid = ScorePyramid::new(field, depth);
+    let pyramid = ScorePyramid::new(field, ScorePyramid::depth_for(2 * n + 1));
+    let na = (window.angular_rad / angle_step_rad).ceil().max(0.0) as i64;
+    let headings: Vec<f64> = (-na..=na).map(|k| predicted.theta + k as f64 * angle_step_rad).collect();
+    branch_and_bound_on(
+        &pyramid,
+        field,
+        points_in_robot,
+        predicted,
+        window.linear_m,
+        &headings,
+        min_score,
+        exclusion_m,
+        runner_up_fraction,
+    )
+}
+
+/// `branch_and_bound_search` on a pyramid of `field` built beforehand (one pyramid
+/// for many searches of one map), from its level for the window or its top, over
+/// translations within `linear_m` of `predicted` on either axis at each of
+/// `headings` (absolute).
+#[allow(clippy::too_many_arguments)]
+pub fn branch_and_bound_on(
+    pyramid: &ScorePyramid,
+    field: &SurfaceField,
+    points_in_robot: &[(f64, f64)],
+    predicted: &Pose2,
+    linear_m: f64,
+    headings: &[f64],
+    min_score: f64,
+    exclusion_m: f64,
+    runner_up_fraction: f64,
+) -> Option<WideMatch> {
+    let res = field.resolution_m();
+    let n = (linear_m / res).ceil().max(0.0) as i64;
+    if points_in_robot.is_empty() || field.width() == 0 || field.height() == 0 {
+        return None;
+    }
+    let depth = ScorePyramid::depth_for(2 * n + 1).min(pyramid.depth());
     let inv_points = 1.0 / points_in_robot.len() as f64;
     // Each heading's end points as cells at the predicted translation.
-    let rotated: Vec<Vec<(i64, i64)>> = (-na..=na)
-        .map(|k| {
-            let (s, c) = (predicted.theta + k as f64 * angle_step_rad).sin_cos();
+    let rotated: Vec<Vec<(i64, i64)>> = headings
+        .iter()
+        .map(|&theta| {
+            let (s, c) = theta.sin_cos();
             points_in_robot
                 .iter()
                 .map(|&(px, py)| field.cell_of(predicted.x + c * px - s * py, predicted.y + s * px + c * py))
                 .collect()
         })
         .collect();
-    let score = |h: u32, angle: usize, dx: i64, dy: i64| -> f64 {
-        let sum: f64 = rotated[angle].iter().map(|&(x, y)| f64::from(pyramid.at(h, x + dx, y + dy))).sum();
-        sum * inv_points
-    };
+    let score = |h: u32, angle: usize, dx: i64, dy: i64| -> f64 { pyramid.sum(h, &rotated[angle], dx, dy) * inv_points };
     let size = 1i64 << depth;
     let mut top: Vec<Block> = Vec::new();
     for angle in 0..rotated.len() {
@@ -261,13 +321,7 @@ pub fn branch_and_bound_search(
         }
     }
     top.sort_by(|a, b| b.bound.total_cmp(&a.bound));
-    let pose_of = |b: &Block| {
-        Pose2::new(
-            predicted.x + b.dx as f64 * res,
-            predicted.y + b.dy as f64 * res,
-            predicted.theta + (b.angle as i64 - na) as f64 * angle_step_rad,
-        )
-    };
+    let pose_of = |b: &Block| Pose2::new(predicted.x + b.dx as f64 * res, predicted.y + b.dy as f64 * res, headings[b.angle]);
     // Depth first, best first; `keep` says whether a leaf may be taken.
     let search = |floor: f64, keep: &dyn Fn(&Block) -> bool, stop_at_first: bool| -> Option<Block> {
         let mut best: Option<Block> = None;

@@ -428,6 +428,16 @@ impl TiledGrid {
         })
     }
 
+    /// The cells above the occupied threshold, tile by tile (from the bit masks).
+    pub fn occupied_cells(&self) -> impl Iterator<Item = Cell> + '_ {
+        self.tiles().flat_map(|((tx, ty), tile)| {
+            let (x0, y0) = (tx << TILE_BITS, ty << TILE_BITS);
+            tile.occupied.iter().enumerate().flat_map(move |(row, &bits)| {
+                (0..TILE_SIZE as i32).filter(move |col| bits >> col & 1 == 1).map(move |col| (x0 + col, y0 + row as i32))
+            })
+        })
+    }
+
     /// Number of tiles this grid holds.
     pub fn tile_count(&self) -> usize {
         self.tiles().count()

@@ -274,14 +274,36 @@ impl TeamMapper {
         }
     }
 
+    /// Each overlap join's match as a relation from its anchor scan to the joining
+    /// scan, with the match's spread.
+    fn overlap_relations(&self, paths: &[InstancePath]) -> Vec<Relation> {
+        let on_path = |r: usize, i: usize| paths[r].binary_search_by_key(&(i as u32), |x| x.0).ok();
+        self.robots
+            .iter()
+            .enumerate()
+            .filter_map(|(r, robot)| {
+                let Some(JoinInfo { via: Via::Overlap(o), .. }) = &robot.join else { return None };
+                let (q, iq, z) = o.anchor?;
+                Some(Relation {
+                    a: (q, on_path(q, iq)?),
+                    b: (r, on_path(r, o.scan)?),
+                    z,
+                    sigma_xy_m: o.sigma_xy_m,
+                    sigma_theta_rad: o.sigma_theta_rad,
+                })
+            })
+            .collect()
+    }
+
     /// Every encounter between two robots whose paths have a scan near its time (in
     /// the observers' log order), as a relation between those scans: the observer's motion from its scan to the
     /// encounter, the measurement, and the observed robot's motion from the
     /// encounter to its scan.
     pub(super) fn encounter_relations(&self, paths: &[InstancePath]) -> Vec<Relation> {
+        let overlaps = self.overlap_relations(paths);
         let (sxy, sth) = (self.spec.detector_sigma_xy_m, self.spec.detector_sigma_theta_rad);
         if !(sxy > 0.0 && sth > 0.0) {
-            return Vec::new();
+            return overlaps;
         }
         let tolerance = self.config.team.join_time_s + self.config.team.stationary_update_s;
         let nearest = |r: usize, t: f64| -> Option<usize> {
@@ -318,6 +340,7 @@ impl TeamMapper {
                     sigma_theta_rad: sth,
                 })
             })
+            .chain(overlaps)
             .collect()
     }
 }

@@ -71,7 +71,13 @@ pub struct Encounter {
 pub enum Via {
     Origin,
     Known,
-    Encounter { observer: usize, instance: InstanceKind, encounter: usize },
+    Encounter {
+        observer: usize,
+        instance: InstanceKind,
+        encounter: usize,
+    },
+    /// Its scans fit the map (`overlap.rs`).
+    Overlap(OverlapJoin),
 }
 
 #[derive(Clone, Debug)]
@@ -240,14 +246,25 @@ impl TeamMapper {
                 part.instances[observer_instance].pose * observer_to_t * noisy * t_to_observed_scan
             })
             .collect();
+        self.start_instances(
+            q,
+            k,
+            &poses,
+            JoinInfo { stamp_secs: t, via: Via::Encounter { observer: r, instance: kind, encounter: e } },
+        );
+        self.encounters[e].outcome = Outcome::Joined;
+        true
+    }
+
+    /// Robot q joins at its kept position k, at `poses` (one per particle): its
+    /// causal instance, and in virtual mode its acausal one.
+    pub(super) fn start_instances(&mut self, q: usize, k: usize, poses: &[Pose2], join: JoinInfo) {
         let causal = self.filter.add_instance(|i, _| poses[i]);
         let acausal = (self.config.team.mode == TeamMode::Virtual).then(|| self.filter.add_instance(|i, _| poses[i]));
         let robot = &mut self.robots[q];
         robot.causal = Some(Cursor { instance: causal, next: k as isize, at: None });
         // The acausal instance starts at scan k too; its first step goes to k - 1.
         robot.acausal = acausal.map(|instance| Cursor { instance, next: k as isize - 1, at: Some(k) });
-        robot.join = Some(JoinInfo { stamp_secs: t, via: Via::Encounter { observer: r, instance: kind, encounter: e } });
-        self.encounters[e].outcome = Outcome::Joined;
-        true
+        robot.join = Some(join);
     }
 }

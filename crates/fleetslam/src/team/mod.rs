@@ -36,7 +36,7 @@ use crate::config::{Config, ConfigError, InputConfig, MotionSource, SensorConfig
 use crate::filter::particles::{mask_near, Teammates};
 use crate::filter::rng::{mix64, stream};
 use crate::filter::{DrawnMap, Motion, ParticleFilter, PathNode};
-use crate::frontend::{Lodometry, LodometryStats};
+use crate::frontend::{Lodometry, LodometryConfig, LodometryStats};
 use crate::geometry::Pose2;
 use crate::grid::{GridMemory, TiledGrid};
 use crate::input::{chain_by_motion, odometry_moves, records_of, scan_records, InputError, ScanRecord};
@@ -52,6 +52,7 @@ use std::time::Instant;
 mod closing;
 mod encounter;
 mod front_ends;
+mod overlap;
 mod queue;
 mod report;
 mod robot;
@@ -60,6 +61,8 @@ use closing::prepare_taken;
 pub use closing::{ClosedLoops, LoopJob};
 pub use encounter::{Encounter, InstanceKind, JoinInfo, Outcome, Via};
 use front_ends::{front_end_pose, FrontEndAhead};
+pub use overlap::OverlapJoin;
+use overlap::{OverlapMap, OverlapState};
 pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
 pub use report::{RobotReport, UpdateTiming};
 use robot::{Cursor, LoggedUpdate, Robot};
@@ -108,6 +111,11 @@ pub struct TeamMapper {
     deferred: Vec<(usize, InstanceKind, usize)>,
     /// The last loop closing applied (`apply_loops`); the filter may have gone on.
     closed: Option<ClosedLoops>,
+    /// The map as the overlap joins search it (`overlap.rs`), once built.
+    overlap_map: Option<OverlapMap>,
+    /// The map's wall directions, summed over the scans the filter took while some
+    /// robot was out of the map (`overlap.rs`).
+    overlap_directions: Vec<f64>,
     pub warnings: Vec<String>,
 }
 
@@ -194,6 +202,8 @@ impl TeamMapper {
             drawn: std::sync::Mutex::new(None),
             deferred: Vec::new(),
             closed: None,
+            overlap_map: None,
+            overlap_directions: Vec::new(),
             warnings: Vec::new(),
         })
     }
@@ -430,6 +440,7 @@ impl TeamMapper {
             match self.config.team.mode {
                 TeamMode::Known => self.join_known(r, p),
                 TeamMode::Join | TeamMode::Virtual if robot.name == self.spec.origin => self.join_origin(r, p),
+                _ if self.overlap_due(r, p) => self.try_overlap(r, p),
                 _ => {}
             }
         }
@@ -571,6 +582,9 @@ impl TeamMapper {
         let scan = self.kept_scan(r, p);
         let teammates = self.teammates(r, robot.stamps[i]);
         self.filter.update_among(instance, motion, &scan, i as u32, &teammates);
+        if self.overlap_wanted() {
+            self.add_map_directions(instance, &scan);
+        }
         self.timings.push(UpdateTiming { secs: t0.elapsed().as_secs_f64(), backlog });
         self.update_log.push(LoggedUpdate { robot: r, instance, kept: p, teammates: teammates.instances.into() });
     }

@@ -25,6 +25,13 @@ pub struct RobotReport {
     pub updates: usize,
     pub first_stamp: f64,
     pub last_stamp: f64,
+    /// Its tries to join by map overlap (`overlap.rs`): searches made, matches
+    /// counted, and the seconds they took.
+    pub overlap_tries: u32,
+    pub overlap_matches: u32,
+    pub overlap_secs: f64,
+    /// Headings searched over all its tries.
+    pub overlap_headings: u64,
 }
 
 impl TeamMapper {
@@ -194,6 +201,10 @@ impl TeamMapper {
                     updates: causal.len() + acausal.len(),
                     first_stamp: robot.records.first().map(|x| x.stamp_secs).unwrap_or(0.0),
                     last_stamp: robot.records.last().map(|x| x.stamp_secs).unwrap_or(0.0),
+                    overlap_tries: robot.overlap.tries,
+                    overlap_matches: robot.overlap.matches,
+                    overlap_secs: robot.overlap.secs,
+                    overlap_headings: robot.overlap.headings,
                 }
             })
             .collect()

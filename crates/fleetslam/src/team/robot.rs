@@ -55,6 +55,8 @@ pub(super) struct Robot {
     pub(super) ahead: VecDeque<FrontEndAhead>,
     /// Per kept position, the discs (robot frame) its scan is masked with.
     pub(super) kept_masks: Vec<Vec<(f64, f64, f64)>>,
+    /// Its tries to join by map overlap.
+    pub(super) overlap: OverlapState,
 }
 
 impl Robot {
@@ -81,6 +83,7 @@ impl Robot {
             recent_seen: VecDeque::new(),
             ahead: VecDeque::new(),
             kept_masks: Vec::new(),
+            overlap: OverlapState::default(),
         }
     }
 
