@@ -124,6 +124,9 @@ def run_map(
         interrupted = True
     t_mapped = time.perf_counter()
     rss["loop_closing"] = peak_rss_bytes()
+    # The outputs need only the best particle: the others' grids go before drawing.
+    stats = mapper.stats()
+    mapper.keep_best_particle()
 
     # Write what the filter holds: trajectory, map, picture.
     stamps, poses = mapper.trajectory()
@@ -155,7 +158,6 @@ def run_map(
     t_written = time.perf_counter()
     rss["writing"] = peak_rss_bytes()
 
-    stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
     data_secs = float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     front_end = stats.get("lodometry")

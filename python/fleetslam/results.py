@@ -21,15 +21,18 @@ from fleetslam.io import write_map, write_tum
 ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome", "via", "score"]
 
 
-def log_odds_to_probability(log_odds: np.ndarray) -> np.ndarray:
+def log_odds_to_probability(log_odds: np.ndarray, in_place: bool = False) -> np.ndarray:
     """Occupancy probabilities (float32, as the grid's log-odds are); cells never
-    observed (log-odds exactly 0) are NaN."""
-    prob = np.negative(log_odds, dtype=np.float32)
+    observed (log-odds exactly 0) are NaN. `in_place`: written over `log_odds` (a
+    float32 array), which a building's map needs (hundreds of MB a copy)."""
+    unknown = log_odds == 0.0
+    prob = log_odds if in_place and log_odds.dtype == np.float32 else np.empty(log_odds.shape, dtype=np.float32)
+    np.negative(log_odds, out=prob)
     with np.errstate(over="ignore"):  # exp of a large log-odds: inf, probability 0
         np.exp(prob, out=prob)
     prob += 1.0
     np.reciprocal(prob, out=prob)
-    prob[log_odds == 0.0] = np.nan
+    prob[unknown] = np.nan
     return prob
 
 
@@ -42,7 +45,8 @@ def write_mapper_map(outdir: Path, mapper) -> Tuple[np.ndarray, float, Tuple[flo
     """OUTDIR/map.pgm and map.yaml of a mapper's map (`Mapper` or `TeamMapper`);
     returns (probabilities, resolution, origin) for the pictures and bags."""
     log_odds, resolution_m, origin_xy = mapper.map_log_odds()
-    prob = log_odds_to_probability(log_odds)
+    prob = log_odds_to_probability(log_odds, in_place=True)
+    del log_odds
     write_map(outdir / "map", prob, resolution_m, origin_xy)
     return prob, resolution_m, origin_xy
 

@@ -222,6 +222,9 @@ def run_team(
         interrupted = True
     t_mapped = time.perf_counter()
     rss["loop_closing"] = peak_rss_bytes()
+    # The outputs need only the best particle: the others' grids go before drawing.
+    stats = mapper.stats()
+    mapper.keep_best_particle()
 
     names = mapper.robot_names
     colors = robot_colors(names)
@@ -287,7 +290,6 @@ def run_team(
     t_written = time.perf_counter()
     rss["writing"] = peak_rss_bytes()
 
-    stats = mapper.stats()
     update_secs = np.asarray(stats.pop("update_secs"))
     backlog = np.asarray(stats.pop("backlog"))
     first = min(r["first_stamp"] for r in reports)

@@ -357,6 +357,12 @@ impl PyMapper {
         Ok(Some(loop_stats_dict(py, &l)?))
     }
 
+    /// The run is over: drops every particle but the best, whose map and paths the
+    /// outputs need (the others' grids are most of the memory).
+    fn keep_best_particle(&mut self) {
+        self.inner.keep_best_particle();
+    }
+
     fn __len__(&self) -> usize {
         self.inner.len()
     }

@@ -126,6 +126,12 @@ impl PyTeamMapper {
         py.allow_threads(|| guarded(source, || inner.step(max_work)))
     }
 
+    /// The run is over: drops every particle but the best, whose map and paths the
+    /// outputs need (the others' grids are most of the memory).
+    fn keep_best_particle(&mut self) {
+        self.inner.keep_best_particle();
+    }
+
     /// Closes the loops of the whole team in one pose graph (GIL released; `[loops]`):
     /// the trajectories and the map are then the closed paths', until more events
     /// are read. A dict of edge counts by kind and seconds, or None when `[loops]

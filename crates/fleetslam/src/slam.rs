@@ -213,6 +213,13 @@ impl SingleRobotMapper {
         &self.filter
     }
 
+    /// The run is over: every particle but the best is dropped (`ParticleFilter::
+    /// keep_best`), so that drawing and writing the outputs do not hold the others'
+    /// grids.
+    pub fn keep_best_particle(&mut self) {
+        self.filter.keep_best();
+    }
+
     /// Every particle's current pose.
     pub fn particle_poses(&self) -> Vec<Pose2> {
         self.filter.particles.iter().filter_map(|p| p.instances.first().map(|i| i.pose)).collect()

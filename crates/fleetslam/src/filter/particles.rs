@@ -252,6 +252,15 @@ impl ParticleFilter {
         &self.particles[self.best_index()]
     }
 
+    /// Drops every particle but the best, and its grid with them: for a run that is
+    /// over, whose outputs need only the best particle (its map and paths). Stepped
+    /// again, the filter would go on with that one particle.
+    pub fn keep_best(&mut self) {
+        let best = self.best_index();
+        self.particles.swap(0, best);
+        self.particles.truncate(1);
+    }
+
     pub fn grid_memory(&self) -> GridMemory {
         TiledGrid::memory(self.particles.iter().map(|p| &p.map))
     }
@@ -377,6 +386,25 @@ mod tests {
         for particles in [40, PARALLEL_RESAMPLING_MIN + 20] {
             assert!(run(true, particles) == run(false, particles), "{particles} particles");
         }
+    }
+
+    #[test]
+    fn keeping_the_best_keeps_its_pose_path_and_map() {
+        let mut cfg = Config::default();
+        cfg.filter.particles = 20;
+        let mut f = ParticleFilter::new(&cfg);
+        f.add_instance(|_, _| Pose2::IDENTITY);
+        let scan = corridor_scan(&cfg);
+        f.update(0, Motion::Stay, &scan, 0);
+        for t in 1..10 {
+            f.update(0, Motion::Forward(Pose2::new(0.05, 0.0, 0.01)), &scan, t);
+        }
+        let describe =
+            |p: &Particle| format!("{:?} {:?} {:?}", p.instances[0].pose, PathNode::path(&p.instances[0].path), p.map.to_dense());
+        let best = describe(f.best());
+        f.keep_best();
+        assert_eq!(f.particles.len(), 1);
+        assert_eq!(describe(f.best()), best);
     }
 
     #[test]

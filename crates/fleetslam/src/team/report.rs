@@ -51,6 +51,13 @@ impl TeamMapper {
         &self.filter
     }
 
+    /// The run is over: every particle but the best is dropped (`ParticleFilter::
+    /// keep_best`), so that drawing and writing the outputs do not hold the others'
+    /// grids.
+    pub fn keep_best_particle(&mut self) {
+        self.filter.keep_best();
+    }
+
     /// The best particle's map, with whole beams: its own map when the particles
     /// trace whole beams, else drawn anew (`draw_best_map`).
     pub fn best_map(&self) -> TiledGrid {
