@@ -182,3 +182,30 @@ def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     b = json.loads((tmp_path / "o4" / "run.json").read_text())["robots"]["b"]
     assert b["joined"] and b["scans_in_map"] == SCANS
+
+
+def test_a_join_by_encounter_is_checked_against_the_map(tmp_path: Path) -> None:
+    # b's scans at its join are matched against a's map once: where the encounter is
+    # right they fit there; where the detection is 1.5 m and 0.5 rad off, the match
+    # says so in a warning and run.json, and b stays where the encounter put it.
+    good = write_team(tmp_path / "good")
+    bad = write_team(tmp_path / "bad")
+    lines = (bad / "a.clf").read_text().splitlines()
+    seen = lines[-1].split()
+    assert seen[0] == "ROBOTSEEN"
+    seen[2], seen[4] = f"{float(seen[2]) + 1.5:.6f}", f"{float(seen[4]) + 0.5:.6f}"
+    (bad / "a.clf").write_text("\n".join(lines[:-1] + [" ".join(seen)]) + "\n")
+    checks = {}
+    for team in (good, bad):
+        out = tmp_path / f"{team.name}-out"
+        r = run_cli("team", str(team), "-o", str(out), "--particles", "10", "-q")
+        assert r.returncode == 0, r.stderr
+        run = json.loads((out / "run.json").read_text())
+        b = run["robots"]["b"]
+        assert b["joined_how"] == "encounter" and b["joined_by"] == "a", b
+        checks[team.name] = (b["overlap"]["check_of_encounter_join"], run["warnings"])
+    check, warnings = checks["good"]
+    assert check["agrees"] and check["offset_m"] < 0.1 and not warnings, checks["good"]
+    check, warnings = checks["bad"]
+    assert not check["agrees"] and 1.2 < check["offset_m"] < 1.8 and 0.4 < check["offset_rad"] < 0.6, check
+    assert any("b: joined at an encounter" in w and "reported, not applied" in w for w in warnings), warnings

@@ -292,6 +292,18 @@ impl PyTeamMapper {
             d.set_item("overlap_matches", r.overlap_matches)?;
             d.set_item("overlap_secs", r.overlap_secs)?;
             d.set_item("overlap_headings", r.overlap_headings)?;
+            let check = match r.overlap_check {
+                Some(c) => {
+                    let m = PyDict::new_bound(py);
+                    m.set_item("stamp", c.stamp_secs)?;
+                    m.set_item("offset_m", c.offset_m)?;
+                    m.set_item("offset_rad", c.offset_rad)?;
+                    m.set_item("agrees", c.agrees)?;
+                    m.into_any()
+                }
+                None => py.None().into_bound(py),
+            };
+            d.set_item("overlap_check", check)?;
             d.set_item("joined_at", at)?;
             d.set_item("joined_by", by)?;
             d.set_item("via", via)?;

@@ -246,19 +246,17 @@ impl TeamMapper {
                 part.instances[observer_instance].pose * observer_to_t * noisy * t_to_observed_scan
             })
             .collect();
-        self.start_instances(
-            q,
-            k,
-            &poses,
-            JoinInfo { stamp_secs: t, via: Via::Encounter { observer: r, instance: kind, encounter: e } },
-        );
+        let join = JoinInfo { stamp_secs: t, via: Via::Encounter { observer: r, instance: kind, encounter: e } };
+        let causal = self.start_instances(q, k, &poses, join);
         self.encounters[e].outcome = Outcome::Joined;
+        // Where the robot's scans fit the map then, reported if it is elsewhere.
+        self.check_join_by_overlap(q, k, causal);
         true
     }
 
     /// Robot q joins at its kept position k, at `poses` (one per particle): its
-    /// causal instance, and in virtual mode its acausal one.
-    pub(super) fn start_instances(&mut self, q: usize, k: usize, poses: &[Pose2], join: JoinInfo) {
+    /// causal instance (returned), and in virtual mode its acausal one.
+    pub(super) fn start_instances(&mut self, q: usize, k: usize, poses: &[Pose2], join: JoinInfo) -> usize {
         let causal = self.filter.add_instance(|i, _| poses[i]);
         let acausal = (self.config.team.mode == TeamMode::Virtual).then(|| self.filter.add_instance(|i, _| poses[i]));
         let robot = &mut self.robots[q];
@@ -266,5 +264,6 @@ impl TeamMapper {
         // The acausal instance starts at scan k too; its first step goes to k - 1.
         robot.acausal = acausal.map(|instance| Cursor { instance, next: k as isize - 1, at: Some(k) });
         robot.join = Some(join);
+        causal
     }
 }

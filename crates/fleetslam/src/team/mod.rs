@@ -61,7 +61,7 @@ use closing::prepare_taken;
 pub use closing::{ClosedLoops, LoopJob};
 pub use encounter::{Encounter, InstanceKind, JoinInfo, Outcome, Via};
 use front_ends::{front_end_pose, FrontEndAhead};
-pub use overlap::OverlapJoin;
+pub use overlap::{OverlapCheck, OverlapJoin};
 use overlap::{OverlapMap, OverlapState};
 pub use queue::{Key, Kind, OrderedMultiQueue, Stamp};
 pub use report::{RobotReport, UpdateTiming};

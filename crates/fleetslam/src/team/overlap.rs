@@ -42,6 +42,9 @@
 //!    share ancestry, and where they do not the robot's next scans weigh them.
 //!    From then on it is a join like any other. The back end gets the match as a
 //!    relation to the joined robots' scan nearest the matched pose.
+//! 7. **Encounters stay first.** A robot that joins at an encounter does not search;
+//!    its scans at the join are matched once against the map, and a match that puts
+//!    it elsewhere than the join did is reported, not applied.
 
 use super::*;
 use crate::frontend::field::SurfaceField;
@@ -105,6 +108,19 @@ pub(super) struct OverlapState {
     pub(super) secs: f64,
     /// Headings searched, over all tries.
     pub(super) headings: u64,
+    /// For a robot that joined at an encounter: where its scans fit the map then.
+    pub(super) check: Option<OverlapCheck>,
+}
+
+/// A join by encounter checked against the map (step 7): the robot's scans at the
+/// join fit the map `offset_m` and `offset_rad` from where the join put it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OverlapCheck {
+    pub stamp_secs: f64,
+    pub offset_m: f64,
+    pub offset_rad: f64,
+    /// Within the verification's agreement (0.5 m, 0.05 rad).
+    pub agrees: bool,
 }
 
 /// An overlap join, as `Via::Overlap` reports it and the back end takes it.
@@ -236,6 +252,35 @@ impl TeamMapper {
             }
         }
         self.robots[r].overlap.secs += started.elapsed().as_secs_f64();
+    }
+
+    /// Step 7: robot q has just joined at an encounter, its causal instance at kept
+    /// position k; where its scans up to k fit the map (one search of the whole map,
+    /// as a first try; its scans are not in the map yet), if they fit one place, is
+    /// compared with where the join put it. A match that contradicts the join is
+    /// reported (`OverlapState::check`, a warning), not applied.
+    pub(super) fn check_join_by_overlap(&mut self, q: usize, k: usize, instance: usize) {
+        let team = &self.config.team;
+        if !team.join_by_overlap || team.mode == TeamMode::Known {
+            return;
+        }
+        let started = Instant::now();
+        let matched = self.overlap_match(q, k, None);
+        self.robots[q].overlap.secs += started.elapsed().as_secs_f64();
+        let Some(m) = matched else { return };
+        let joined = self.filter.best().instances[instance].pose;
+        let d = joined.between(&m.pose);
+        let (offset_m, offset_rad) = (d.x.hypot(d.y), normalize_angle(d.theta).abs());
+        let agrees = offset_m <= AGREE_M && offset_rad <= AGREE_RAD;
+        let stamp_secs = self.robots[q].kept_stamp(k);
+        if !agrees {
+            self.warnings.push(format!(
+                "{}: joined at an encounter at {stamp_secs:.3} s, but its scans fit the map {offset_m:.2} m and \
+                 {offset_rad:.3} rad from there (score {:.2}; reported, not applied)",
+                self.robots[q].name, m.score
+            ));
+        }
+        self.robots[q].overlap.check = Some(OverlapCheck { stamp_secs, offset_m, offset_rad, agrees });
     }
 
     /// Steps 2 to 5: robot r's query at kept position p against the whole map, or,

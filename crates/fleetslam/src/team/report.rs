@@ -32,6 +32,8 @@ pub struct RobotReport {
     pub overlap_secs: f64,
     /// Headings searched over all its tries.
     pub overlap_headings: u64,
+    /// Joined at an encounter: where its scans fit the map then.
+    pub overlap_check: Option<OverlapCheck>,
 }
 
 impl TeamMapper {
@@ -212,6 +214,7 @@ impl TeamMapper {
                     overlap_matches: robot.overlap.matches,
                     overlap_secs: robot.overlap.secs,
                     overlap_headings: robot.overlap.headings,
+                    overlap_check: robot.overlap.check,
                 }
             })
             .collect()
