@@ -100,8 +100,8 @@ const OVERLAP_KEY: u64 = 0x4F56_4552_0000_0000;
 pub(super) struct OverlapState {
     /// Kept position of the last try.
     last_try: Option<usize>,
-    /// The counted matches in a row: (kept position, map_from_motion).
-    run: Vec<(usize, Pose2)>,
+    /// The counted matches in a row, each as the map_from_motion it gives.
+    run: Vec<Pose2>,
     /// Tries (searches made), matches counted, and the seconds they took.
     pub(super) tries: u32,
     pub(super) matches: u32,
@@ -190,11 +190,15 @@ impl OverlapState {
 }
 
 impl TeamMapper {
+    /// Whether robots join by map overlap at all (not in known mode).
+    fn overlap_on(&self) -> bool {
+        self.config.team.join_by_overlap && self.config.team.mode != TeamMode::Known
+    }
+
     /// Whether some robot may still join by overlap: then the map's wall directions
     /// are summed (step 4).
     pub(super) fn overlap_wanted(&self) -> bool {
-        let team = &self.config.team;
-        team.join_by_overlap && team.mode != TeamMode::Known && self.robots.iter().any(|x| x.join.is_none())
+        self.overlap_on() && self.robots.iter().any(|x| x.join.is_none())
     }
 
     /// Step 4: the wall directions of a scan the filter took, at the heading its
@@ -211,8 +215,7 @@ impl TeamMapper {
     pub(super) fn overlap_due(&self, r: usize, p: usize) -> bool {
         let team = &self.config.team;
         let robot = &self.robots[r];
-        team.join_by_overlap
-            && team.mode != TeamMode::Known
+        self.overlap_on()
             && robot.join.is_none()
             && robot.name != self.spec.origin
             && self.robots.iter().any(|x| x.join.is_some())
@@ -226,7 +229,7 @@ impl TeamMapper {
         self.robots[r].overlap.last_try = Some(p);
         self.robots[r].overlap.tries += 1;
         let motion = self.robots[r].kept_pose(p);
-        let predicted = self.robots[r].overlap.run.last().map(|&(_, frame)| frame * motion);
+        let predicted = self.robots[r].overlap.run.last().map(|&frame| frame * motion);
         let counted = self.overlap_match(r, p, predicted);
         let team = &self.config.team;
         let state = &mut self.robots[r].overlap;
@@ -235,14 +238,14 @@ impl TeamMapper {
             Some(m) => {
                 state.matches += 1;
                 let frame = m.pose * motion.inverse();
-                let agrees = state.run.last().is_some_and(|&(_, last)| {
+                let agrees = state.run.last().is_some_and(|last| {
                     let d = last.between(&frame);
                     d.x.hypot(d.y) <= AGREE_M && normalize_angle(d.theta).abs() <= AGREE_RAD
                 });
                 if !agrees {
                     state.run.clear();
                 }
-                state.run.push((p, frame));
+                state.run.push(frame);
                 if state.run.len() >= team.overlap_verify as usize {
                     state.run.clear();
                     state.secs += started.elapsed().as_secs_f64();
@@ -260,8 +263,7 @@ impl TeamMapper {
     /// compared with where the join put it. A match that contradicts the join is
     /// reported (`OverlapState::check`, a warning), not applied.
     pub(super) fn check_join_by_overlap(&mut self, q: usize, k: usize, instance: usize) {
-        let team = &self.config.team;
-        if !team.join_by_overlap || team.mode == TeamMode::Known {
+        if !self.overlap_on() {
             return;
         }
         let started = Instant::now();
