@@ -5,8 +5,8 @@ measures run.json shares (timings, peak RSS)."""
 from __future__ import annotations
 
 import csv
-import math
 import json
+import math
 import platform
 import resource
 import time
