@@ -262,6 +262,8 @@ impl PyTeamMapper {
             d.set_item("first_stamp", r.first_stamp)?;
             d.set_item("last_stamp", r.last_stamp)?;
             d.set_item("joined", r.join.is_some())?;
+            // The match of a join by overlap (None for any other join).
+            let mut overlap_match = py.None().into_bound(py);
             let (at, by, via, encounter) = match &r.join {
                 None => (None, None, None, None),
                 Some(j) => match &j.via {
@@ -280,14 +282,12 @@ impl PyTeamMapper {
                         // The matched pose in the frame of that robot's nearest scan.
                         let z = o.anchor.map(|(_, _, z)| (z.x, z.y, z.theta));
                         m.set_item("in_near", z)?;
-                        d.set_item("overlap_match", m)?;
+                        overlap_match = m.into_any();
                         (Some(j.stamp_secs), None, Some("overlap"), None)
                     }
                 },
             };
-            if !matches!(r.join.as_ref().map(|j| &j.via), Some(Via::Overlap(_))) {
-                d.set_item("overlap_match", py.None())?;
-            }
+            d.set_item("overlap_match", overlap_match)?;
             d.set_item("overlap_tries", r.overlap_tries)?;
             d.set_item("overlap_matches", r.overlap_matches)?;
             d.set_item("overlap_secs", r.overlap_secs)?;

@@ -159,9 +159,9 @@ impl std::fmt::Debug for OverlapMap {
 /// A beam: its origin and its end point.
 type Beam = ((f64, f64), (f64, f64));
 
-/// Step 2's query, in the frame of its newest scan: every end point, each with its
-/// scan's origin (up to FINE_POINTS of them), and those the fine match and the
-/// search take.
+/// Step 2's query, in the frame of its newest scan: every end point, up to
+/// FINE_POINTS of them with their scan's origin (the fine match takes their end
+/// points), and those the search takes.
 struct Query {
     all: Vec<(f64, f64)>,
     beams: Vec<Beam>,
@@ -398,8 +398,9 @@ impl TeamMapper {
             return None;
         }
         let search = every_nth(&points, SEARCH_POINTS);
-        let fine = every_nth(&points, FINE_POINTS);
-        Some(Query { beams: every_nth(&beams, FINE_POINTS), all: points, fine, search })
+        let beams = every_nth(&beams, FINE_POINTS);
+        let fine = beams.iter().map(|&(_, point)| point).collect();
+        Some(Query { beams, all: points, fine, search })
     }
 
     /// Step 6: robot r joins at kept position p, at the counted match `m`.
