@@ -43,6 +43,30 @@ def test_map_writes_every_output(mapped: Path):
         assert (mapped / name).stat().st_size > 0, name
 
 
+def test_the_map_read_from_the_tiles_a_band_at_a_time_is_the_whole_map(room_log, mapped: Path):
+    from fleetslam import _native
+    from fleetslam.io import write_map
+    from fleetslam.pipeline import read_input
+    from fleetslam.results import log_odds_to_probability
+
+    mapper = _native.Mapper(read_input(room_log[0]), (mapped / "config.toml").read_text())
+    while not mapper.done:
+        mapper.step(500)
+    mapper.close_loops()
+    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
+    grid = mapper.map_grid()
+    height, width = grid.shape
+    assert (height, width) == log_odds.shape and height > 10
+    assert (grid.resolution_m, grid.origin_xy) == (resolution_m, origin_xy)
+    bands = [grid.log_odds_rows(start, start + 7) for start in range(0, height, 7)]
+    assert np.array_equal(np.concatenate(bands), log_odds)
+    assert grid.log_odds_rows(height, height + 5).shape == (0, width) and grid.log_odds_rows(5, 2).shape == (0, width)
+    # `fleetslam map` wrote its map.pgm band by band: the same bytes as the whole array's.
+    write_map(mapped / "whole", log_odds_to_probability(log_odds), resolution_m, origin_xy)
+    assert (mapped / "whole.pgm").read_bytes() == (mapped / "map.pgm").read_bytes()
+    (mapped / "whole.pgm").unlink(), (mapped / "whole.yaml").unlink()
+
+
 def test_trajectory_has_a_pose_for_every_scan(room_log, mapped: Path):
     stamps, poses = read_tum(mapped / "trajectory.tum")
     assert len(stamps) == len(room_log[1])

@@ -140,3 +140,27 @@ def test_scale_and_raw_modes(tmp_path):
     (tmp_path / "raw.yaml").write_text(base + "mode: raw\n")
     prob, _, _ = read_map(tmp_path / "raw.yaml")
     assert np.array_equal(prob, [[0.0, 1.0, np.nan, np.nan]], equal_nan=True)
+
+
+def test_a_map_written_a_band_at_a_time_is_the_map_written_whole(tmp_path):
+    from fleetslam.io import GridBands
+    from fleetslam.io.mapfiles import BAND_ROWS
+
+    rng = np.random.default_rng(2)
+    prob = rng.uniform(0.0, 1.0, (2 * BAND_ROWS + 3, 70)).astype(np.float32)
+    prob[rng.uniform(size=prob.shape) < 0.3] = np.nan
+    prob[0, 0], prob[1, 1] = np.float32(0.65), np.float32(0.196)  # the thresholds, as float32 cells
+    asked = []
+
+    def rows(start, stop):
+        asked.append((start, stop))
+        return prob[start:stop]
+
+    whole, _ = write_map(tmp_path / "whole", prob, 0.05, (0.0, 0.0))
+    banded, _ = write_map(tmp_path / "banded", GridBands(prob.shape, rows, None), 0.05, (0.0, 0.0))
+    assert banded.read_bytes() == whole.read_bytes()
+    assert asked[0] == (2 * BAND_ROWS, 2 * BAND_ROWS + 3), "the top image row (highest y) first"
+    assert sorted(asked) == [(0, BAND_ROWS), (BAND_ROWS, 2 * BAND_ROWS), (2 * BAND_ROWS, 2 * BAND_ROWS + 3)]
+    back, _, _ = read_map(tmp_path / "banded.yaml")
+    occupied = prob.astype(np.float64) >= 0.65  # compared in float64, as map_saver's doubles
+    assert occupied.any() and (back[occupied] == 1.0).all() and not occupied[0, 0]

@@ -114,3 +114,32 @@ def test_block_colours():
     padded = np.full((9, 12), np.nan, dtype=np.float32)
     padded[:, :10] = free
     assert np.allclose(block_mean_rgb(free, 3), map_rgb(padded).reshape(3, 3, 4, 3, 3).mean(axis=(1, 3)), atol=1e-6)
+
+
+def test_a_map_read_a_band_at_a_time_is_drawn_as_the_whole_map(tmp_path):
+    from fleetslam.io import GridBands
+    from fleetslam.io.mapfiles import BAND_ROWS
+    from fleetslam.viz.maps import block_mean_rgb
+
+    # A floor wider than the picture (drawn in blocks) and taller than a band.
+    rng = np.random.default_rng(5)
+    prob = rng.uniform(0.0, 1.0, (3 * BAND_ROWS + 7, 3100)).astype(np.float32)
+    prob[rng.uniform(size=prob.shape) < 0.4] = np.nan
+    prob[:, :40] = np.nan  # the known box starts 40 cells in
+    asked = []
+
+    def rows(start, stop):
+        asked.append(stop - start)
+        return prob[start:stop]
+
+    box = (40, prob.shape[1], 0, prob.shape[0])
+    bands = GridBands(prob.shape, rows, box)
+    assert GridBands.of_array(prob).known_box == box
+    cells = (37, 2901, 5, 700)
+    assert np.array_equal(block_mean_rgb(bands, 4, cells), block_mean_rgb(prob[5:700, 37:2901], 4), equal_nan=True)
+    path = [MapPath("path", np.array([[10.0, 10.0], [100.0, 30.0]]))]
+    whole = plot_map(tmp_path / "whole.png", prob, 0.05, (1.0, -2.0), paths=path, title="t")
+    asked.clear()
+    banded = plot_map(tmp_path / "banded.png", bands, 0.05, (1.0, -2.0), paths=path, title="t")
+    assert banded.read_bytes() == whole.read_bytes()
+    assert 0 < max(asked) <= BAND_ROWS, "the rows are read a band at a time, never whole"

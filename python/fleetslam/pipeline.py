@@ -131,11 +131,11 @@ def run_map(
     # Write what the filter holds: trajectory, map, picture.
     stamps, poses = mapper.trajectory()
     write_tum(outdir / "trajectory.tum", stamps, poses)
-    prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
+    grid, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
     rss["drawing"] = peak_rss_bytes()
     plot_map(
         outdir / "map.png",
-        prob,
+        grid,
         resolution_m,
         origin_xy,
         paths=[MapPath("path", poses[:, :2])] if len(poses) else [],
@@ -146,7 +146,7 @@ def run_map(
     if bag_out is not None:
         from fleetslam.io.bags import write_results_mcap
 
-        write_results_mcap(bag_out, prob, resolution_m, origin_xy, {"/path": (stamps, poses)})
+        write_results_mcap(bag_out, grid.dense(), resolution_m, origin_xy, {"/path": (stamps, poses)})
         outputs.append(os.fspath(bag_out))
     if drift_figure and len(poses) > 1:
         laser_id = config["input"]["laser_id"]

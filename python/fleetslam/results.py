@@ -15,7 +15,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
-from fleetslam.io import write_map, write_tum
+from fleetslam.io import GridBands, write_map, write_tum
 
 #: encounters.csv's columns.
 ENCOUNTER_FIELDS = ["stamp", "observer", "observed", "x", "y", "theta", "instance", "outcome", "via", "score"]
@@ -41,14 +41,17 @@ def write_config(outdir: Path, config_toml: str) -> None:
     (outdir / "config.toml").write_text(config_toml, encoding="utf-8")
 
 
-def write_mapper_map(outdir: Path, mapper) -> Tuple[np.ndarray, float, Tuple[float, float]]:
+def write_mapper_map(outdir: Path, mapper) -> Tuple[GridBands, float, Tuple[float, float]]:
     """OUTDIR/map.pgm and map.yaml of a mapper's map (`Mapper` or `TeamMapper`);
-    returns (probabilities, resolution, origin) for the pictures and bags."""
-    log_odds, resolution_m, origin_xy = mapper.map_log_odds()
-    prob = log_odds_to_probability(log_odds, in_place=True)
-    del log_odds
-    write_map(outdir / "map", prob, resolution_m, origin_xy)
-    return prob, resolution_m, origin_xy
+    returns (probabilities as `GridBands`, resolution, origin) for the pictures and
+    bags. The map is read from the mapper's tiles a band of rows at a time: a
+    building's floor as one float array would be hundreds of MB."""
+    grid = mapper.map_grid()
+    height, width = grid.shape
+    bands = GridBands(grid.shape, lambda start, stop: log_odds_to_probability(grid.log_odds_rows(start, stop), in_place=True),
+                      (0, width, 0, height) if height and width else None)  # cropped to its known cells
+    write_map(outdir / "map", bands, grid.resolution_m, grid.origin_xy)
+    return bands, grid.resolution_m, grid.origin_xy
 
 
 def write_team_trajectories(outdir: Path, mapper, reports: Sequence[Dict[str, Any]]) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:

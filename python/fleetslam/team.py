@@ -245,12 +245,12 @@ def run_team(
         split = report["joined_at"] if report["via"] not in ("origin", "known") and config["team"]["mode"] == "virtual" else None
         spans[name] = _spans(stamps, split)
 
-    prob, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
+    grid, resolution_m, origin_xy = write_mapper_map(outdir, mapper)
     rss["drawing"] = peak_rss_bytes()
     joined = [r["name"] for r in reports if r["joined"]]
     plot_team_map(
         outdir / "map.png",
-        prob,
+        grid,
         resolution_m,
         origin_xy,
         paths,
@@ -270,7 +270,7 @@ def run_team(
     )
     outputs = ["config.toml", "map.pgm", "map.yaml", "map.png", "trajectories/", "encounters.csv", "encounters.png"]
     if bag_out is not None:
-        write_team_mcap(bag_out, mapper, reports, prob, resolution_m, origin_xy)
+        write_team_mcap(bag_out, mapper, reports, grid.dense(), resolution_m, origin_xy)
         outputs.append(os.fspath(bag_out))
 
     if robot_maps and not interrupted:

@@ -230,6 +230,54 @@ pub(crate) fn dense_map<'py>(py: Python<'py>, grid: &fleetslam::grid::TiledGrid)
     Ok((a, res, (cx as f64 * res, cy as f64 * res)))
 }
 
+/// A finished map, read a band of rows at a time (`log_odds_rows`), so that a
+/// building's map is never whole in memory outside its tiles. Cropped to the observed
+/// cells: row 0 is the lowest y.
+#[pyclass(frozen, name = "MapGrid")]
+pub(crate) struct PyMapGrid {
+    grid: fleetslam::grid::TiledGrid,
+    lo: fleetslam::grid::Cell,
+    width: usize,
+    height: usize,
+}
+
+impl PyMapGrid {
+    pub(crate) fn new(grid: fleetslam::grid::TiledGrid) -> Self {
+        let (lo, width, height) = grid.observed_box().unwrap_or(((0, 0), 0, 0));
+        PyMapGrid { grid, lo, width, height }
+    }
+}
+
+#[pymethods]
+impl PyMapGrid {
+    /// (height, width) in cells.
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        (self.height, self.width)
+    }
+
+    #[getter]
+    fn resolution_m(&self) -> f64 {
+        self.grid.resolution_m()
+    }
+
+    /// World position (x, y) of cell (0, 0)'s lower left corner, in metres.
+    #[getter]
+    fn origin_xy(&self) -> (f64, f64) {
+        let res = self.grid.resolution_m();
+        (self.lo.0 as f64 * res, self.lo.1 as f64 * res)
+    }
+
+    /// Rows start..stop (clipped to the grid) as log-odds, (rows, width) float32, 0.0
+    /// for unknown.
+    fn log_odds_rows<'py>(&self, py: Python<'py>, start: usize, stop: usize) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let stop = stop.min(self.height);
+        let start = start.min(stop);
+        let data = py.allow_threads(|| self.grid.dense_rows(self.lo, self.width, start..stop));
+        PyArray1::from_vec_bound(py, data).reshape([stop - start, self.width])
+    }
+}
+
 /// Grid memory statistics as a dict.
 pub(crate) fn grid_memory_dict<'py>(py: Python<'py>, m: &fleetslam::grid::GridMemory) -> PyResult<Bound<'py, PyDict>> {
     let g = PyDict::new_bound(py);
@@ -412,6 +460,12 @@ impl PyMapper {
         dense_map(py, &guarded(&self.source, || self.inner.best_map())?)
     }
 
+    /// The best particle's map (loop-closed where loops were closed) as a `MapGrid`,
+    /// read a band at a time.
+    fn map_grid(&self) -> PyResult<PyMapGrid> {
+        Ok(PyMapGrid::new(guarded(&self.source, || self.inner.best_map())?))
+    }
+
     /// Counts, timings and grid memory.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
@@ -443,6 +497,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(log_from_arrays, m)?)?;
     m.add_class::<PyCarmenLog>()?;
     m.add_class::<PyMapper>()?;
+    m.add_class::<PyMapGrid>()?;
     team::register(m)?;
     sim::register(m)?;
     Ok(())

@@ -1,6 +1,8 @@
 //! Bindings of the team filter.
 
-use crate::{dense_map, grid_memory_dict, guarded, input_err, loop_stats_dict, poses_array, ConfigError, DenseMap, PyCarmenLog};
+use crate::{
+    dense_map, grid_memory_dict, guarded, input_err, loop_stats_dict, poses_array, ConfigError, DenseMap, PyCarmenLog, PyMapGrid,
+};
 use fleetslam::config::Config;
 use fleetslam::team::{ClosedLoops, LoopJob, TeamError, TeamMapper, TeamRobotData, TeamSpec, Via};
 use fleetslam::Pose2;
@@ -225,6 +227,12 @@ impl PyTeamMapper {
     /// unknown; resolution_m; (origin_x_m, origin_y_m)).
     fn map_log_odds<'py>(&self, py: Python<'py>) -> PyResult<DenseMap<'py>> {
         dense_map(py, &guarded(&self.source, || self.inner.best_map())?)
+    }
+
+    /// The best particle's map (loop-closed where loops were closed) as a `MapGrid`,
+    /// read a band at a time.
+    fn map_grid(&self) -> PyResult<PyMapGrid> {
+        Ok(PyMapGrid::new(guarded(&self.source, || self.inner.best_map())?))
     }
 
     /// Every ROBOTSEEN line and what became of it, as dicts.

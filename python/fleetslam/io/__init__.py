@@ -8,7 +8,7 @@ only need to catch ``FormatError`` and ``OSError``.
 from __future__ import annotations
 
 from .errors import FormatError, PathLike, number_rows
-from .mapfiles import read_map, write_map
+from .mapfiles import GridBands, as_bands, read_map, write_map
 from .tum import read_tum, write_tum
 
-__all__ = ["FormatError", "PathLike", "number_rows", "read_tum", "write_tum", "read_map", "write_map"]
+__all__ = ["FormatError", "PathLike", "number_rows", "read_tum", "write_tum", "read_map", "write_map", "GridBands", "as_bands"]

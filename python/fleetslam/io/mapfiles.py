@@ -5,6 +5,10 @@ probabilities in [0, 1] with NaN for unknown; row ``iy = 0`` is the lowest y;
 ``origin_xy`` is the world position (metres) of the lower-left corner of cell
 (0, 0); ``resolution_m`` is the cell size. Images store the highest y in their
 top row, so rows are flipped on the way in and out.
+
+A map too large to hold whole as floats (a building's floor: tens of millions of
+cells) is a :class:`GridBands`, read a band of rows at a time; :func:`write_map`
+and the pictures take either.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple, Union
+from typing import Callable, Dict, Iterator, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -25,11 +29,70 @@ FREE_PIXEL = 254
 UNKNOWN_PIXEL = 205
 
 _STEM_SUFFIXES = (".pgm", ".yaml", ".yml")
+BAND_ROWS = 256  # rows a band: 9 MB of float32 for a 9,000-cell-wide floor
+_UNSEEN = object()  # a known box not yet looked for
+
+
+class GridBands:
+    """A grid ``prob[iy, ix]`` of ``shape`` ``(H, W)``, read a band of rows at a time:
+    ``rows(start, stop)`` gives rows ``start:stop`` (clipped to the grid) as float
+    probabilities, NaN unknown. ``known_box`` is ``(ix0, ix1, iy0, iy1)`` (exclusive
+    ends) around the known cells, None when there are none: a reader of a grid
+    cropped to its known cells passes it, :meth:`of_array` finds it when asked."""
+
+    def __init__(self, shape: Tuple[int, int], rows: Callable[[int, int], np.ndarray],
+                 known_box: Optional[Tuple[int, int, int, int]]):
+        self.shape = (int(shape[0]), int(shape[1]))
+        self._known_box = known_box
+        self._rows = rows
+
+    @classmethod
+    def of_array(cls, prob: np.ndarray) -> "GridBands":
+        """An array held whole, as bands of its own dtype."""
+        prob = np.asarray(prob)
+        bands = cls(prob.shape, lambda start, stop: prob[start:stop], None)
+        bands._known_box = _UNSEEN
+        return bands
+
+    @property
+    def known_box(self) -> Optional[Tuple[int, int, int, int]]:
+        if self._known_box is _UNSEEN:  # an array's: found once, a band at a time
+            cols_known = np.zeros(self.shape[1], dtype=bool)
+            rows_known = np.zeros(self.shape[0], dtype=bool)
+            for start, band in self.bands():
+                known = ~np.isnan(band)
+                cols_known |= known.any(axis=0)
+                rows_known[start : start + len(band)] = known.any(axis=1)
+            cols, rows = np.flatnonzero(cols_known), np.flatnonzero(rows_known)
+            self._known_box = (int(cols[0]), int(cols[-1]) + 1, int(rows[0]), int(rows[-1]) + 1) if len(cols) else None
+        return self._known_box
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        return self._rows(max(0, start), max(0, min(stop, self.shape[0])))
+
+    def bands(self, start: int = 0, stop: Optional[int] = None, band_rows: int = BAND_ROWS,
+              top_down: bool = False) -> Iterator[Tuple[int, np.ndarray]]:
+        """``(first row, rows)`` of each band of ``band_rows`` from ``start`` to
+        ``stop`` (the grid's end when None), bottom up or, ``top_down``, from the
+        highest row (an image's order)."""
+        stop = self.shape[0] if stop is None else stop
+        starts = range(start, stop, band_rows)
+        for first in reversed(starts) if top_down else starts:
+            yield first, self.rows(first, min(first + band_rows, stop))
+
+    def dense(self) -> np.ndarray:
+        """The whole grid as one array (an OccupancyGrid message needs it whole)."""
+        return self.rows(0, self.shape[0])
+
+
+def as_bands(prob: Union[np.ndarray, GridBands]) -> GridBands:
+    """``prob`` as :class:`GridBands` (an array is wrapped; bands pass as they are)."""
+    return prob if isinstance(prob, GridBands) else GridBands.of_array(prob)
 
 
 def write_map(
     stem_path: PathLike,
-    prob: np.ndarray,
+    prob: Union[np.ndarray, GridBands],
     resolution_m: float,
     origin_xy: Tuple[float, float],
     *,
@@ -40,14 +103,19 @@ def write_map(
 
     Cells with ``prob >= occupied_thresh`` become occupied (pixel 0), cells
     with ``prob <= free_thresh`` free (254), the rest and NaN unknown (205),
-    as map_server's map_saver does. A ``.pgm``/``.yaml`` suffix on
+    as map_server's map_saver does. ``prob`` is an array or :class:`GridBands`,
+    written a band of rows at a time. A ``.pgm``/``.yaml`` suffix on
     ``stem_path`` is dropped. Parent folders are created.
     """
-    prob = np.asarray(prob)
-    if not np.issubdtype(prob.dtype, np.floating):
-        prob = prob.astype(np.float64)
-    if prob.ndim != 2 or prob.shape[0] == 0 or prob.shape[1] == 0:
-        raise ValueError(f"prob must be a non-empty 2D array prob[iy, ix], got shape {prob.shape}")
+    if not isinstance(prob, GridBands):
+        prob = np.asarray(prob)
+        if prob.ndim != 2:
+            raise ValueError(f"prob must be a non-empty 2D array prob[iy, ix], got shape {prob.shape}")
+        if not np.issubdtype(prob.dtype, np.floating):
+            prob = prob.astype(np.float64)
+    grid = as_bands(prob)
+    if grid.shape[0] == 0 or grid.shape[1] == 0:
+        raise ValueError(f"prob must be a non-empty 2D array prob[iy, ix], got shape {grid.shape}")
     resolution_m = float(resolution_m)
     if not (math.isfinite(resolution_m) and resolution_m > 0):
         raise ValueError(f"resolution_m must be a positive number, got {resolution_m}")
@@ -64,19 +132,18 @@ def write_map(
     yaml_path = stem.parent / (stem.name + ".yaml")
     stem.parent.mkdir(parents=True, exist_ok=True)
 
-    # A band of rows at a time, compared in float64 whatever the input's type (a
-    # building's map has tens of millions of cells).
-    pixels = np.full(prob.shape, UNKNOWN_PIXEL, dtype=np.uint8)
-    for start in range(0, prob.shape[0], 1024):
-        band = prob[start : start + 1024].astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            pixels[start : start + 1024][band <= free_thresh] = FREE_PIXEL
-            pixels[start : start + 1024][band >= occupied_thresh] = OCCUPIED_PIXEL
-    pixels = np.ascontiguousarray(pixels[::-1])  # top image row = highest y
-    height, width = pixels.shape
+    # A band of rows at a time, from the top image row (the highest y) down, compared
+    # in float64 whatever the input's type.
+    height, width = grid.shape
     with open(pgm_path, "wb") as f:
         f.write(b"P5\n# CREATOR: fleetslam %.6f m/pix\n%d %d\n255\n" % (resolution_m, width, height))
-        f.write(pixels.tobytes())
+        for _, band in grid.bands(top_down=True):
+            band = band.astype(np.float64)
+            pixels = np.full(band.shape, UNKNOWN_PIXEL, dtype=np.uint8)
+            with np.errstate(invalid="ignore"):
+                pixels[band <= free_thresh] = FREE_PIXEL
+                pixels[band >= occupied_thresh] = OCCUPIED_PIXEL
+            f.write(pixels[::-1].tobytes())
 
     lines = [
         f"image: {_yaml_scalar(pgm_path.name)}",

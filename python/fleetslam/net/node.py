@@ -628,11 +628,11 @@ class Node:
         """The finished map: map.pgm/yaml, trajectories/<robot>.tum and encounters.csv,
         as `fleetslam team` writes them, and with --bag-out the MCAP file (map, paths,
         map -> <robot>/odom)."""
-        prob, resolution_m, origin_xy = write_mapper_map(self.outdir, self.mapper)
+        grid, resolution_m, origin_xy = write_mapper_map(self.outdir, self.mapper)
         if self.opts.bag_out is not None:
             from fleetslam.team import write_team_mcap
 
-            write_team_mcap(self.opts.bag_out, self.mapper, self.mapper.reports(), prob, resolution_m, origin_xy)
+            write_team_mcap(self.opts.bag_out, self.mapper, self.mapper.reports(), grid.dense(), resolution_m, origin_xy)
         write_team_trajectories(self.outdir, self.mapper, self.mapper.reports())
         write_encounters(self.outdir / "encounters.csv", self.mapper.encounters() + overlap_rows(self.mapper.reports()))
 

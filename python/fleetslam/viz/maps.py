@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -18,7 +18,8 @@ from matplotlib.figure import Figure
 from matplotlib.font_manager import FontProperties
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
-from ..io import PathLike
+from ..io import GridBands, PathLike, as_bands
+from ..io.mapfiles import BAND_ROWS
 
 UNKNOWN_RGB = (0.80, 0.81, 0.83)  # light, slightly cool grey
 PATH_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#17becf", "#e377c2", "#8c564b")
@@ -66,19 +67,9 @@ def nice_length(target: float) -> float:
     return power
 
 
-def _known_box(prob: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
-    """``(ix0, ix1, iy0, iy1)`` (exclusive ends) around the known cells."""
-    known = ~np.isnan(prob)
-    cols = np.flatnonzero(known.any(axis=0))
-    if len(cols) == 0:
-        return None
-    rows = np.flatnonzero(known.any(axis=1))
-    return int(cols[0]), int(cols[-1]) + 1, int(rows[0]), int(rows[-1]) + 1
-
-
 def plot_map(
     png_path: PathLike,
-    prob: np.ndarray,
+    prob: Union[np.ndarray, GridBands],
     resolution_m: float,
     origin_xy: Tuple[float, float],
     *,
@@ -87,7 +78,8 @@ def plot_map(
     dpi: int = 150,
     rgb: Optional[np.ndarray] = None,
 ) -> Path:
-    """Draw the grid ``prob[iy, ix]`` (project convention) and ``paths`` to a PNG.
+    """Draw the grid ``prob[iy, ix]`` (project convention; an array or
+    :class:`GridBands`, read a band at a time) and ``paths`` to a PNG.
 
     The view is cropped to the known cells and the paths plus a margin of
     ``MARGIN_M``; named paths get a legend; each path's start is marked with
@@ -103,11 +95,14 @@ def plot_map(
     path_arrays = check_paths(paths)
     box = view_box(prob, resolution_m, origin_xy, path_arrays)
     fig, ax = map_figure(box, title, dpi)
-    draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=fig.get_figwidth() * dpi, rgb=rgb)
     handles = draw_paths(ax, paths, path_arrays)
     finish_axes(ax, box, title)
     if handles:
         ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
+    # The grid last, at the laid-out axes' width in pixels: a floor's map is cut to
+    # that many blocks, and matplotlib resamples no more than it shows.
+    fig.tight_layout()
+    draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
     return save_figure(fig, png_path, dpi)
 
 
@@ -125,12 +120,14 @@ def map_figure(box: Tuple[float, float, float, float], title: Optional[str], dpi
 
 
 def check_grid(
-    prob: np.ndarray, resolution_m: float, origin_xy: Tuple[float, float]
-) -> Tuple[np.ndarray, float, Tuple[float, float]]:
-    """The grid as float32, the resolution as a float, the origin as floats;
-    ``ValueError`` for a grid that is not 2D or a resolution that is not positive."""
-    prob = np.asarray(prob, dtype=np.float32)
-    if prob.ndim != 2:
+    prob: Union[np.ndarray, GridBands], resolution_m: float, origin_xy: Tuple[float, float]
+) -> Tuple[Union[np.ndarray, GridBands], float, Tuple[float, float]]:
+    """The grid as float32 (bands as they are), the resolution as a float, the
+    origin as floats; ``ValueError`` for a grid that is not 2D or a resolution that
+    is not positive."""
+    if not isinstance(prob, GridBands):
+        prob = np.asarray(prob, dtype=np.float32)
+    if len(prob.shape) != 2:
         raise ValueError(f"prob must be 2D prob[iy, ix], got shape {prob.shape}")
     resolution_m = float(resolution_m)
     if not (math.isfinite(resolution_m) and resolution_m > 0):
@@ -151,7 +148,7 @@ def check_paths(paths: Sequence[MapPath]) -> List[np.ndarray]:
 
 
 def view_box(
-    prob: np.ndarray,
+    prob: Union[np.ndarray, GridBands],
     resolution_m: float,
     origin_xy: Tuple[float, float],
     path_arrays: Sequence[np.ndarray] = (),
@@ -161,7 +158,7 @@ def view_box(
     origin_x, origin_y = origin_xy
     height, width = prob.shape
     x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
-    box = _known_box(prob) if prob.size else None
+    box = as_bands(prob).known_box if height and width else None
     if box is not None:
         ix0, ix1, iy0, iy1 = box
         x_lo, x_hi = origin_x + ix0 * resolution_m, origin_x + ix1 * resolution_m
@@ -180,7 +177,7 @@ def view_box(
 
 def draw_grid(
     ax,
-    prob: np.ndarray,
+    prob: Union[np.ndarray, GridBands],
     resolution_m: float,
     origin_xy: Tuple[float, float],
     box: Tuple[float, float, float, float],
@@ -191,7 +188,8 @@ def draw_grid(
     the background is the unknown colour."""
     origin_x, origin_y = origin_xy
     x_lo, x_hi, y_lo, y_hi = box
-    height, width = prob.shape
+    grid = as_bands(prob)
+    height, width = grid.shape
     ax.set_facecolor(UNKNOWN_RGB)
     # Only the cells in view go to imshow.
     ix0 = max(0, int(math.floor((x_lo - origin_x) / resolution_m)))
@@ -201,21 +199,21 @@ def draw_grid(
     if ix1 <= ix0 or iy1 <= iy0:
         return
     # A map of more cells across than the picture has pixels (a building's floor) is
-    # cut to about one cell per pixel first: the full grid would take gigabytes in
-    # the float RGB image and matplotlib's resampling, for no more detail.
-    step = max(1, int((ix1 - ix0) // max(pixels_across, 1.0)))
+    # cut to blocks of no more than one a pixel first: the full grid would take
+    # gigabytes in the float RGB image and matplotlib's resampling, for no more detail.
+    step = max(1, math.ceil((ix1 - ix0) / max(pixels_across, 1.0)))
     if step > 1:
         ix1 = ix0 + -(-(ix1 - ix0) // step) * step
         iy1 = iy0 + -(-(iy1 - iy0) // step) * step
     if rgb is None:
-        image = map_rgb(prob[iy0:iy1, ix0:ix1]) if step == 1 else block_mean_rgb(prob[iy0:iy1, ix0:ix1], step)
+        image = map_rgb(grid.rows(iy0, iy1)[:, ix0:ix1]) if step == 1 else block_mean_rgb(grid, step, (ix0, ix1, iy0, iy1))
     else:
         image = block_mean(rgb[iy0:iy1, ix0:ix1], step)
     # As 8-bit RGBA, matplotlib resamples the image in half the memory it takes for
     # a float RGB one (about 80 MB instead of 150 MB for Intel's map).
-    image = np.concatenate(
-        [(np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), np.full(image.shape[:2] + (1,), 255, np.uint8)], axis=2
-    )
+    rgba = np.full(image.shape[:2] + (4,), 255, np.uint8)
+    rgba[:, :, :3] = np.clip(image, 0.0, 1.0, dtype=np.float32) * np.float32(255.0) + np.float32(0.5)
+    image = rgba
     ax.imshow(
         image,
         origin="lower",
@@ -243,23 +241,35 @@ def _blocks(a: np.ndarray, step: int, fill) -> np.ndarray:
     return padded.reshape((rows, step, cols, step) + a.shape[2:])
 
 
-def block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
-    """:func:`map_rgb` of ``prob`` over ``step`` × ``step`` blocks, a band of rows
-    at a time, without the full-size float image: a block with an occupied cell is
-    black, so that walls stay drawn; any other is the mean colour of its cells (the
-    box filter of an antialiased picture). Cells past the grid's edge are unknown."""
-    band = step * max(1, 1024 // step)
-    return np.concatenate([_block_mean_rgb(prob[r : r + band], step) for r in range(0, prob.shape[0], band)], axis=0)
+def block_mean_rgb(
+    prob: Union[np.ndarray, GridBands], step: int, cells: Optional[Tuple[int, int, int, int]] = None
+) -> np.ndarray:
+    """:func:`map_rgb` of ``prob`` (or of its ``cells``, ``(ix0, ix1, iy0, iy1)``,
+    exclusive ends) over ``step`` × ``step`` blocks, a band of rows at a time,
+    without the full-size float image: a block with an occupied cell is black, so
+    that walls stay drawn; any other is the mean colour of its cells (the box filter
+    of an antialiased picture). Cells past the grid's edge are unknown."""
+    grid = as_bands(prob)
+    ix0, ix1, iy0, iy1 = cells or (0, grid.shape[1], 0, grid.shape[0])
+    iy1, ix1 = min(iy1, grid.shape[0]), min(ix1, grid.shape[1])
+    band = step * max(1, 64 // step)  # a few MB of temporaries a band
+    out = np.empty((-(-(iy1 - iy0) // step), -(-(ix1 - ix0) // step), 3), dtype=np.float32)
+    for first, rows in grid.bands(iy0, iy1, band):
+        rgb = _block_mean_rgb(np.asarray(rows[:, ix0:ix1], dtype=np.float32), step)
+        out[(first - iy0) // step : (first - iy0) // step + len(rgb)] = rgb
+    return out
 
 
 def _block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
     blocks = _blocks(prob, step, np.nan)
+    wall = (blocks >= OCCUPIED_PROB).any(axis=(1, 3))
     grey = _grey(blocks)
-    known = ~np.isnan(grey)
-    known_share = known.mean(axis=(1, 3))
-    mean_known = np.where(known, grey, 0.0).sum(axis=(1, 3)) / np.maximum(known.sum(axis=(1, 3)), 1)
+    del blocks
+    known_count = (~np.isnan(grey)).sum(axis=(1, 3))
+    known_share = known_count / (step * step)
+    mean_known = np.nan_to_num(grey, copy=False).sum(axis=(1, 3)) / np.maximum(known_count, 1)
     rgb = (known_share * mean_known)[:, :, None] + (1.0 - known_share)[:, :, None] * np.asarray(UNKNOWN_RGB, np.float32)
-    rgb[(blocks >= OCCUPIED_PROB).any(axis=(1, 3))] = 0.0
+    rgb[wall] = 0.0
     return rgb
 
 

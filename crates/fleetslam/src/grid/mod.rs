@@ -16,6 +16,7 @@
 
 use crate::geometry::floor_i32;
 use std::collections::HashSet;
+use std::ops::Range;
 use std::sync::Arc;
 
 /// Cells per tile side (a power of two, so cell -> tile is a shift): 16 cells of
@@ -464,36 +465,55 @@ impl TiledGrid {
         Some(((lo.0 * t, lo.1 * t), (hi.0 * t + t - 1, hi.1 * t + t - 1)))
     }
 
+    /// The box of the observed cells: its lowest cell, width and height; None when no
+    /// cell is observed. From the tiles' bit masks, without reading a cell.
+    pub fn observed_box(&self) -> Option<(Cell, usize, usize)> {
+        let (mut lo, mut hi) = ((i32::MAX, i32::MAX), (i32::MIN, i32::MIN));
+        for ((tx, ty), tile) in self.tiles() {
+            for (row, &bits) in tile.known.iter().enumerate().filter(|(_, &bits)| bits != 0) {
+                let (x0, y) = (tx << TILE_BITS, (ty << TILE_BITS) + row as i32);
+                lo = (lo.0.min(x0 + bits.trailing_zeros() as i32), lo.1.min(y));
+                hi = (hi.0.max(x0 + TILE_MASK - bits.leading_zeros() as i32), hi.1.max(y));
+            }
+        }
+        (lo.0 != i32::MAX).then(|| (lo, (hi.0 - lo.0 + 1) as usize, (hi.1 - lo.1 + 1) as usize))
+    }
+
+    /// Rows `rows` of the `width` cells from `lo` rightwards, counted up from `lo`'s
+    /// row, as one row-major array of log-odds (0.0 for unknown): a band of a map
+    /// too large to hold whole (fr-clinic's is 52 million cells). Copied a tile row
+    /// at a time.
+    pub fn dense_rows(&self, lo: Cell, width: usize, rows: Range<usize>) -> Vec<f32> {
+        let mut out = vec![0.0f32; width * rows.len()];
+        if width == 0 {
+            return out;
+        }
+        let x_end = lo.0 + width as i32; // exclusive
+        for (band_row, out_row) in rows.zip(out.chunks_exact_mut(width)) {
+            let y = lo.1 + band_row as i32;
+            let mut x = lo.0;
+            while x < x_end {
+                let tile_x0 = x & !TILE_MASK;
+                let stop = (tile_x0 + TILE_SIZE as i32).min(x_end);
+                if let Some(tile) = self.tile_of((x, y)) {
+                    let at = ((y & TILE_MASK) as usize) << TILE_BITS;
+                    let cells = &tile.cells[at + (x - tile_x0) as usize..at + (stop - tile_x0) as usize];
+                    out_row[(x - lo.0) as usize..(stop - lo.0) as usize].copy_from_slice(cells);
+                }
+                x = stop;
+            }
+        }
+        out
+    }
+
     /// The observed part of the grid as a dense row-major array of log-odds
     /// (row 0 = lowest y), cropped to observed cells. Returns the array, its width and
     /// height, and the cell of element (0, 0). Empty grid: width = height = 0.
     pub fn to_dense(&self) -> (Vec<f32>, usize, usize, Cell) {
-        let Some((lo, hi)) = self.bounds() else {
-            return (Vec::new(), 0, 0, (0, 0));
-        };
-        // Crop to observed cells.
-        let (mut cx0, mut cy0, mut cx1, mut cy1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
-        for cy in lo.1..=hi.1 {
-            for cx in lo.0..=hi.0 {
-                if self.get((cx, cy)) != 0.0 {
-                    cx0 = cx0.min(cx);
-                    cy0 = cy0.min(cy);
-                    cx1 = cx1.max(cx);
-                    cy1 = cy1.max(cy);
-                }
-            }
+        match self.observed_box() {
+            Some((lo, w, h)) => (self.dense_rows(lo, w, 0..h), w, h, lo),
+            None => (Vec::new(), 0, 0, (0, 0)),
         }
-        if cx0 == i32::MAX {
-            return (Vec::new(), 0, 0, (0, 0));
-        }
-        let (w, h) = ((cx1 - cx0 + 1) as usize, (cy1 - cy0 + 1) as usize);
-        let mut out = vec![0.0f32; w * h];
-        for (row, cy) in (cy0..=cy1).enumerate() {
-            for (col, cx) in (cx0..=cx1).enumerate() {
-                out[row * w + col] = self.get((cx, cy));
-            }
-        }
-        (out, w, h, (cx0, cy0))
     }
 
     /// Memory figures for a set of grids (for example, all particles of a filter).
@@ -609,6 +629,34 @@ mod tests {
         assert_eq!((w, h, origin), (8, 4, (-3, 2)));
         assert_eq!(data[0], 1.0);
         assert_eq!(data[3 * w + 7], -1.0);
+    }
+
+    #[test]
+    fn a_band_of_rows_is_the_dense_maps_rows() {
+        // Cells scattered over tiles on both sides of zero, some tiles never touched.
+        let mut g = TiledGrid::new(0.05);
+        for i in 0..500 {
+            g.add((i * 37 % 101 - 50, i * 11 % 83 - 41), if i % 4 == 0 { 0.85 } else { -0.4 }, 6.0);
+        }
+        let (lo, w, h) = g.observed_box().unwrap();
+        let mut slow = Vec::new();
+        for y in lo.1..lo.1 + h as i32 {
+            for x in lo.0..lo.0 + w as i32 {
+                slow.push(g.get((x, y)));
+            }
+        }
+        // The box is the observed cells' own: its edge rows and columns hold one.
+        assert!(slow[..w].iter().any(|&v| v != 0.0) && slow[(h - 1) * w..].iter().any(|&v| v != 0.0));
+        assert!((0..h).any(|r| slow[r * w] != 0.0) && (0..h).any(|r| slow[r * w + w - 1] != 0.0));
+        assert_eq!(g.to_dense(), (slow.clone(), w, h, lo));
+        for (a, b) in [(0, 1), (3, 20), (17, h), (h, h)] {
+            assert_eq!(g.dense_rows(lo, w, a..b), slow[a * w..b * w]);
+        }
+        // A box wider than the grid reads unknown beyond it.
+        let wide = g.dense_rows((lo.0 - 5, lo.1), w + 10, 0..1);
+        assert_eq!(&wide[5..5 + w], &slow[..w]);
+        assert!(wide[..5].iter().chain(&wide[5 + w..]).all(|&v| v == 0.0));
+        assert_eq!(TiledGrid::new(0.05).observed_box(), None);
     }
 
     #[test]
