@@ -103,7 +103,7 @@ def plot_map(
     # that many blocks, and matplotlib resamples no more than it shows.
     fig.tight_layout()
     draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
-    return save_figure(fig, png_path, dpi)
+    return save_figure(fig, png_path, dpi, laid_out=True)
 
 
 def map_figure(box: Tuple[float, float, float, float], title: Optional[str], dpi: int):
@@ -316,9 +316,14 @@ def finish_axes(ax, box: Tuple[float, float, float, float], title: Optional[str]
     _scale_bar(ax, x_lo, x_hi, y_lo, y_hi)
 
 
-def save_figure(fig: Figure, png_path: PathLike, dpi: int) -> Path:
-    """Lay out, write the PNG (parent folders created), free the figure."""
-    fig.tight_layout()
+def save_figure(fig: Figure, png_path: PathLike, dpi: int, laid_out: bool = False) -> Path:
+    """Lay out (unless ``laid_out`` already), write the PNG (parent folders created),
+    free the figure."""
+    if not laid_out:
+        fig.tight_layout()  # it draws the figure once to measure it
+    # tight_layout leaves a placeholder layout engine behind, for which savefig draws
+    # the whole figure once more before drawing it for the file.
+    fig.set_layout_engine(None)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png_path, dpi=dpi)
