@@ -11,6 +11,8 @@
 use super::config::LodometryConfig;
 use super::field::SurfaceField;
 use crate::geometry::{normalize_angle, Pose2};
+use rayon::prelude::*;
+use std::ops::Range;
 
 /// Half-widths of the search window around the predicted pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -269,13 +271,30 @@ pub fn branch_and_bound_search(
         min_score,
         exclusion_m,
         runner_up_fraction,
+        Split::ONE,
     )
+}
+
+/// How `branch_and_bound_on` splits its headings: `parts` contiguous runs of them,
+/// each searched for its best on its own (side by side with rayon when `parallel`),
+/// the best of those bests taken (the first run's on a tie). The result depends on
+/// `parts`, never on `parallel` or the threads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Split {
+    pub parts: usize,
+    pub parallel: bool,
+}
+
+impl Split {
+    /// One search over all headings.
+    pub const ONE: Split = Split { parts: 1, parallel: false };
 }
 
 /// `branch_and_bound_search` on a pyramid of `field` built beforehand (one pyramid
 /// for many searches of one map), from its level for the window or its top, over
 /// translations within `linear_m` of `predicted` on either axis at each of
-/// `headings` (absolute).
+/// `headings` (absolute); the best looked for as `split` says, the runner-up over
+/// all headings.
 #[allow(clippy::too_many_arguments)]
 pub fn branch_and_bound_on(
     pyramid: &ScorePyramid,
@@ -287,6 +306,7 @@ pub fn branch_and_bound_on(
     min_score: f64,
     exclusion_m: f64,
     runner_up_fraction: f64,
+    split: Split,
 ) -> Option<WideMatch> {
     let res = field.resolution_m();
     let n = (linear_m / res).ceil().max(0.0) as i64;
@@ -322,11 +342,12 @@ pub fn branch_and_bound_on(
     }
     top.sort_by(|a, b| b.bound.total_cmp(&a.bound));
     let pose_of = |b: &Block| Pose2::new(predicted.x + b.dx as f64 * res, predicted.y + b.dy as f64 * res, headings[b.angle]);
-    // Depth first, best first; `keep` says whether a leaf may be taken.
-    let search = |floor: f64, keep: &dyn Fn(&Block) -> bool, stop_at_first: bool| -> Option<Block> {
+    // Depth first, best first, over the headings `angles`; `keep` says whether a leaf
+    // may be taken.
+    let search = |floor: f64, keep: &(dyn Fn(&Block) -> bool + Sync), stop_at_first: bool, angles: Range<usize>| {
         let mut best: Option<Block> = None;
         let mut floor = floor;
-        let mut stack: Vec<(u32, Block)> = top.iter().rev().map(|b| (depth, *b)).collect();
+        let mut stack: Vec<(u32, Block)> = top.iter().rev().filter(|b| angles.contains(&b.angle)).map(|b| (depth, *b)).collect();
         while let Some((h, block)) = stack.pop() {
             if block.bound < floor || best.is_some_and(|b| block.bound <= b.bound) {
                 continue;
@@ -356,10 +377,16 @@ pub fn branch_and_bound_on(
         }
         best
     };
-    let best = search(min_score, &|_| true, false)?;
+    let all = 0..rotated.len();
+    let parts = split.parts.clamp(1, rotated.len().max(1));
+    let runs: Vec<Range<usize>> = (0..parts).map(|i| i * rotated.len() / parts..(i + 1) * rotated.len() / parts).collect();
+    let best_of = |angles: &Range<usize>| search(min_score, &|_| true, false, angles.clone());
+    let bests: Vec<Option<Block>> =
+        if split.parallel { runs.par_iter().map(best_of).collect() } else { runs.iter().map(best_of).collect() };
+    let best = bests.into_iter().flatten().reduce(|a, b| if b.bound > a.bound { b } else { a })?;
     let exclusion_cells = exclusion_m / res;
     let far = |b: &Block| ((b.dx - best.dx) as f64).hypot((b.dy - best.dy) as f64) >= exclusion_cells;
-    let runner_up = search(runner_up_fraction * best.bound, &far, true).map(|b| b.bound);
+    let runner_up = search(runner_up_fraction * best.bound, &far, true, all).map(|b| b.bound);
     Some(WideMatch { world_from_robot: pose_of(&best), score: best.bound, runner_up })
 }
 
@@ -651,6 +678,24 @@ mod tests {
         assert!((p.x - truth.x).hypot(p.y - truth.y) < 0.06 && normalize_angle(p.theta - truth.theta).abs() < 0.015, "{p:?}");
         // The room has one place that fits: no runner-up within 2% of it, 1 m away.
         assert_eq!(found.runner_up, None, "{found:?}");
+    }
+
+    #[test]
+    fn a_search_split_by_headings_finds_the_same_best_serial_or_parallel() {
+        let (field, points, truth) = room();
+        let predicted = truth * Pose2::new(1.3, -0.9, 0.07);
+        let pyramid = ScorePyramid::new(&field, ScorePyramid::depth_for(2 * 40 + 1));
+        let headings: Vec<f64> = (-6..=6).map(|k| predicted.theta + k as f64 * 0.02).collect();
+        let search = |split| branch_and_bound_on(&pyramid, &field, &points, &predicted, 2.0, &headings, 0.0, 1.0, 0.98, split);
+        let one = search(Split::ONE).unwrap();
+        for parts in [2, 3, 13, 40] {
+            let serial = search(Split { parts, parallel: false }).unwrap();
+            assert_eq!(serial.score, one.score, "{parts} parts");
+            assert_eq!(serial.world_from_robot, one.world_from_robot, "{parts} parts");
+            assert_eq!(serial.runner_up, one.runner_up, "{parts} parts");
+            let parallel = search(Split { parts, parallel: true }).unwrap();
+            assert_eq!((parallel.world_from_robot, parallel.score), (serial.world_from_robot, serial.score));
+        }
     }
 
     #[test]

@@ -49,7 +49,7 @@
 use super::*;
 use crate::frontend::field::SurfaceField;
 use crate::frontend::lodometry::every_nth;
-use crate::frontend::matcher::{branch_and_bound_on, match_scan, normal_equations, ScorePyramid, SearchWindow};
+use crate::frontend::matcher::{branch_and_bound_on, match_scan, normal_equations, ScorePyramid, SearchWindow, Split};
 use crate::frontend::select_points;
 use crate::geometry::normalize_angle;
 use crate::grid::CellState;
@@ -66,6 +66,9 @@ const FINE_POINTS: usize = 800;
 /// The coarse field's cells and the coarse heading step.
 const COARSE_RESOLUTION_M: f64 = 0.15;
 const COARSE_ANGLE_STEP_RAD: f64 = 0.02;
+/// The whole-map search's headings are split into this many runs, searched side by
+/// side (`frontend::matcher::Split`): the filter's threads wait for it.
+const SEARCH_PARTS: usize = 2;
 /// The map's field is rebuilt after this many filter updates.
 const REBUILD_UPDATES: u64 = 50;
 /// Matches agree when the motion frames they put in the map differ by at most this.
@@ -321,6 +324,7 @@ impl TeamMapper {
             team.overlap_min_score,
             team.overlap_exclusion_m,
             runner_up_fraction,
+            Split { parts: SEARCH_PARTS, parallel: self.config.filter.parallel },
         )?;
         if wide.runner_up.is_some() {
             return None;
