@@ -14,7 +14,7 @@ use crate::input::{chain_by_motion, odometry_moves, scan_records, InputError, Sc
 use crate::io::carmen::CarmenLog;
 use crate::loops::{close_loops, LoopStats, PathScan};
 use crate::models::scan::{detection_discs, DEFAULT_ROBOT_RADIUS_M};
-use crate::models::{integrate_scan, PreparedScan};
+use crate::models::{draw_scans, integrate_scan, PreparedScan};
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -232,11 +232,8 @@ impl SingleRobotMapper {
     pub fn best_map(&self) -> TiledGrid {
         let grid = &self.config.grid;
         if let Some(path) = &self.closed {
-            let mut map = TiledGrid::with_threshold(grid.resolution_m, grid.occupied_threshold_log_odds);
-            for &(tag, pose) in path {
-                integrate_scan(&mut map, grid, &pose, &self.prepare(tag as usize));
-            }
-            return map;
+            let scan = |k: usize| Some((path[k].1, self.prepare(path[k].0 as usize)));
+            return draw_scans(grid, path.len(), scan, self.config.filter.parallel);
         }
         if self.config.grid.particle_free_m.is_infinite() {
             return self.filter.best().map.clone();

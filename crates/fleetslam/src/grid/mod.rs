@@ -32,6 +32,8 @@ const CHUNK_SIZE: usize = 1 << CHUNK_BITS;
 const CHUNK_MASK: i32 = (CHUNK_SIZE as i32) - 1;
 /// Cell coordinate to chunk coordinate: a shift.
 const CELL_TO_CHUNK: u32 = TILE_BITS + CHUNK_BITS;
+/// Cells per chunk side: 256 cells of 0.05 m, 12.8 m.
+pub const CHUNK_CELLS: i32 = 1 << CELL_TO_CHUNK;
 /// Chunks added beyond the requested area when the grid grows, so growth is rare.
 const GROW_MARGIN_CHUNKS: i32 = 1;
 
@@ -370,52 +372,46 @@ impl TiledGrid {
     /// un-shares) a tile once per run of cells inside it. The cells must already be
     /// covered (`ensure_covers`); cells outside are skipped.
     pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
-        let occupied_above = self.occupied_above;
-        let (mut x, mut y) = from;
-        let dx = (to.0 - x).abs();
-        let dy = -(to.1 - y).abs();
-        let sx = if x < to.0 { 1 } else { -1 };
-        let sy = if y < to.1 { 1 } else { -1 };
-        let mut err = dx + dy;
-        // The chunk being walked, un-shared once for all its tiles along the line.
-        let (x0, y0, w, h) = (self.chunk_x0, self.chunk_y0, self.chunks_w, self.chunks_h);
-        let chunks = &mut self.chunks;
-        let mut chunk: Option<(usize, &mut Chunk)> = None;
-        loop {
-            let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
-            let (cx, cy) = ((tx >> CHUNK_BITS) - x0, (ty >> CHUNK_BITS) - y0);
-            if cx < 0 || cy < 0 || cx >= w || cy >= h {
-                return;
-            }
-            let index = (cy * w + cx) as usize;
-            if chunk.as_ref().map(|c| c.0) != Some(index) {
-                chunk = Some((index, Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())))));
-            }
-            let Some((_, walked)) = chunk.as_mut() else { return };
-            let tile = walked.tile_mut(tx, ty);
-            // Walk while the line stays in this tile.
-            loop {
-                let last = (x, y) == to;
-                let (col, row) = ((x & TILE_MASK) as usize, (y & TILE_MASK) as usize);
-                let v = added(tile.cells[(row << TILE_BITS) + col], if last { end } else { free }, clamp);
-                tile.set(col, row, v, occupied_above);
-                if last {
-                    return;
-                }
-                let e2 = 2 * err;
-                if e2 >= dy {
-                    err += dy;
-                    x += sx;
-                }
-                if e2 <= dx {
-                    err += dx;
-                    y += sy;
-                }
-                if (x >> TILE_BITS, y >> TILE_BITS) != (tx, ty) {
-                    break;
-                }
-            }
+        let rows = 0..self.chunks_h;
+        self.band(rows).add_beam(from, to, free, end, clamp);
+    }
+
+    /// The chunk rows `rows` (counted from the rectangle's first) to write beams into.
+    fn band(&mut self, rows: Range<i32>) -> GridBand<'_> {
+        let w = self.chunks_w as usize;
+        let chunks = &mut self.chunks[rows.start as usize * w..rows.end as usize * w];
+        GridBand {
+            chunks,
+            rows,
+            x0: self.chunk_x0,
+            y0: self.chunk_y0,
+            w: self.chunks_w,
+            h: self.chunks_h,
+            occupied_above: self.occupied_above,
         }
+    }
+
+    /// The rectangle cut into bands of whole chunk rows, one band per entry of
+    /// `rows_per_band` (which must sum to at most `chunk_rows()`), to be written
+    /// side by side from several threads: each band takes only the cells in its rows.
+    pub fn bands_mut(&mut self, rows_per_band: &[usize]) -> Vec<GridBand<'_>> {
+        let (w, occupied_above) = (self.chunks_w as usize, self.occupied_above);
+        let (x0, y0, cw, ch) = (self.chunk_x0, self.chunk_y0, self.chunks_w, self.chunks_h);
+        let mut rest: &mut [Option<Arc<Chunk>>] = &mut self.chunks;
+        let mut start = 0i32;
+        let mut bands = Vec::with_capacity(rows_per_band.len());
+        for &n in rows_per_band {
+            let (chunks, tail) = std::mem::take(&mut rest).split_at_mut(n * w);
+            rest = tail;
+            bands.push(GridBand { chunks, rows: start..start + n as i32, x0, y0, w: cw, h: ch, occupied_above });
+            start += n as i32;
+        }
+        bands
+    }
+
+    /// Rows of chunks in the rectangle, and the cell row of the first's bottom.
+    pub fn chunk_rows(&self) -> (usize, i32) {
+        (self.chunks_h as usize, self.chunk_y0 << CELL_TO_CHUNK)
     }
 
     /// The tiles this grid holds, with their tile coordinates.
@@ -538,6 +534,95 @@ impl TiledGrid {
         m.shared_tiles = shared.len();
         m.tile_bytes = m.unique_tiles * std::mem::size_of::<Tile>();
         m
+    }
+}
+
+/// Whole rows of a grid's chunks, to write beams into: the whole rectangle
+/// (`TiledGrid::add_beam`) or one band of it while other threads write the others
+/// (`TiledGrid::bands_mut`).
+pub struct GridBand<'a> {
+    /// The rows' chunk slots, row-major.
+    chunks: &'a mut [Option<Arc<Chunk>>],
+    /// Which chunk rows of the rectangle these are.
+    rows: Range<i32>,
+    /// The whole rectangle: its first chunk and its size in chunks.
+    x0: i32,
+    y0: i32,
+    w: i32,
+    h: i32,
+    occupied_above: f32,
+}
+
+impl GridBand<'_> {
+    /// The cell rows (y) this band holds, end excluded.
+    pub fn cell_rows(&self) -> Range<i32> {
+        (self.y0 + self.rows.start) << CELL_TO_CHUNK..(self.y0 + self.rows.end) << CELL_TO_CHUNK
+    }
+
+    /// `TiledGrid::add_beam`, for the beam's cells in this band's rows: the others
+    /// are walked over (a beam that never enters the band is not walked).
+    pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
+        let cell_rows = self.cell_rows();
+        if from.1.max(to.1) < cell_rows.start || from.1.min(to.1) >= cell_rows.end {
+            return;
+        }
+        let occupied_above = self.occupied_above;
+        let (mut x, mut y) = from;
+        let dx = (to.0 - x).abs();
+        let dy = -(to.1 - y).abs();
+        let sx = if x < to.0 { 1 } else { -1 };
+        let sy = if y < to.1 { 1 } else { -1 };
+        let mut err = dx + dy;
+        let step = |x: &mut i32, y: &mut i32, err: &mut i32| {
+            let e2 = 2 * *err;
+            if e2 >= dy {
+                *err += dy;
+                *x += sx;
+            }
+            if e2 <= dx {
+                *err += dx;
+                *y += sy;
+            }
+        };
+        // The chunk being walked, un-shared once for all its tiles along the line.
+        let (x0, y0, w, h, rows) = (self.x0, self.y0, self.w, self.h, self.rows.clone());
+        let chunks = &mut *self.chunks;
+        let mut chunk: Option<(usize, &mut Chunk)> = None;
+        loop {
+            let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
+            let (cx, cy) = ((tx >> CHUNK_BITS) - x0, (ty >> CHUNK_BITS) - y0);
+            if cx < 0 || cy < 0 || cx >= w || cy >= h {
+                return;
+            }
+            if !rows.contains(&cy) {
+                // Not this band's: past it for good, or not there yet.
+                if (x, y) == to || (sy > 0) == (cy >= rows.end) {
+                    return;
+                }
+                step(&mut x, &mut y, &mut err);
+                continue;
+            }
+            let index = ((cy - rows.start) * w + cx) as usize;
+            if chunk.as_ref().map(|c| c.0) != Some(index) {
+                chunk = Some((index, Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())))));
+            }
+            let Some((_, walked)) = chunk.as_mut() else { return };
+            let tile = walked.tile_mut(tx, ty);
+            // Walk while the line stays in this tile.
+            loop {
+                let last = (x, y) == to;
+                let (col, row) = ((x & TILE_MASK) as usize, (y & TILE_MASK) as usize);
+                let v = added(tile.cells[(row << TILE_BITS) + col], if last { end } else { free }, clamp);
+                tile.set(col, row, v, occupied_above);
+                if last {
+                    return;
+                }
+                step(&mut x, &mut y, &mut err);
+                if (x >> TILE_BITS, y >> TILE_BITS) != (tx, ty) {
+                    break;
+                }
+            }
+        }
     }
 }
 

@@ -7,8 +7,9 @@
 
 use crate::config::GridConfig;
 use crate::geometry::{floor_i32, Pose2};
-use crate::grid::TiledGrid;
+use crate::grid::{Cell, GridBand, TiledGrid, CHUNK_CELLS};
 use crate::models::scan::PreparedScan;
+use rayon::prelude::*;
 
 /// Adds one scan, taken at `world_from_robot`, to the grid, tracing every beam back
 /// to the laser.
@@ -80,6 +81,125 @@ pub fn integrate_scan_within(
     }
 }
 
+/// A new map of `count` scans with whole beams: `scan(k)` gives the k-th scan and
+/// its pose (None: left out). The same map, bit for bit, as `integrate_scan` on each
+/// in turn; with `parallel`, drawn side by side in bands of whole chunk rows with
+/// about as many scans each (every cell gets the same adds in the same order, from
+/// the one band that holds it). A scan is prepared once to find its rows, and again
+/// in each band it reaches: `scan` should be cheap next to drawing it.
+pub fn draw_scans(
+    config: &GridConfig,
+    count: usize,
+    scan: impl Fn(usize) -> Option<(Pose2, PreparedScan)> + Sync,
+    parallel: bool,
+) -> TiledGrid {
+    let mut grid = TiledGrid::with_threshold(config.resolution_m, config.occupied_threshold_log_odds);
+    let res = config.resolution_m;
+    // 1. Each scan's beams as cells: the laser's, its hits' and its clear beams' ends.
+    let beams = |k: usize| {
+        let (pose, scan) = scan(k)?;
+        let to_world = pose.transform();
+        let cell = |&(x, y): &(f64, f64)| {
+            let (x, y) = to_world.apply(x, y);
+            (floor_i32(x / res), floor_i32(y / res))
+        };
+        let (hits, clear): (Vec<Cell>, Vec<Cell>) =
+            (scan.hits_in_robot.iter().map(cell).collect(), scan.clear_ends_in_robot.iter().map(cell).collect());
+        Some((cell(&scan.origin_in_robot), hits, clear))
+    };
+    // 2. Each scan's box of cells, and the grid grown once to hold them all.
+    let span = |k: usize| {
+        let (origin, hits, clear) = beams(k)?;
+        let cells = || std::iter::once(origin).chain(hits.iter().copied()).chain(clear.iter().copied());
+        let lo = cells().fold(origin, |a, c| (a.0.min(c.0), a.1.min(c.1)));
+        let hi = cells().fold(origin, |a, c| (a.0.max(c.0), a.1.max(c.1)));
+        Some((lo, hi))
+    };
+    let spans: Vec<Option<(Cell, Cell)>> =
+        if parallel { (0..count).into_par_iter().map(span).collect() } else { (0..count).map(span).collect() };
+    let Some((lo, hi)) = spans
+        .iter()
+        .flatten()
+        .copied()
+        .reduce(|a, b| ((a.0 .0.min(b.0 .0), a.0 .1.min(b.0 .1)), (a.1 .0.max(b.1 .0), a.1 .1.max(b.1 .1))))
+    else {
+        return grid;
+    };
+    grid.ensure_covers(lo, hi);
+    // 3. Bands of chunk rows: the fewest scans reaching into the busiest band.
+    let (rows, first_row) = grid.chunk_rows();
+    let row_of = |y: i32| ((y - first_row) / CHUNK_CELLS) as usize;
+    let parts = if parallel { rayon::current_num_threads().clamp(1, rows) } else { 1 };
+    let rows_per_band = balanced_bands(spans.iter().flatten().map(|(lo, hi)| (row_of(lo.1), row_of(hi.1))), rows, parts);
+    // 4. Each band draws, in order, every scan that reaches into it.
+    let (free, occupied, clamp) = (config.free_log_odds, config.occupied_log_odds, config.clamp_log_odds);
+    let draw = |band: &mut GridBand| {
+        let rows = band.cell_rows();
+        for (k, span) in spans.iter().enumerate() {
+            let Some((lo, hi)) = span else { continue };
+            if hi.1 < rows.start || lo.1 >= rows.end {
+                continue;
+            }
+            let Some((origin, hits, clear)) = beams(k) else { continue };
+            for &end in &hits {
+                band.add_beam(origin, end, free, occupied, clamp);
+            }
+            for &end in &clear {
+                band.add_beam(origin, end, free, free, clamp);
+            }
+        }
+    };
+    let mut bands = grid.bands_mut(&rows_per_band);
+    if parallel {
+        bands.par_iter_mut().for_each(draw);
+    } else {
+        bands.iter_mut().for_each(draw);
+    }
+    drop(bands);
+    grid
+}
+
+/// Rows per band, for at most `parts` bands of `rows` rows, that make the most scans
+/// reaching into one band (a scan over rows `lo..=hi` reaches every band it
+/// touches) as few as it can be.
+fn balanced_bands(spans: impl Iterator<Item = (usize, usize)>, rows: usize, parts: usize) -> Vec<usize> {
+    // starts_before[b]: scans whose first row is below b; ends_before[a]: scans whose
+    // last row is below a. The scans reaching into rows a..b: starts_before[b] - ends_before[a].
+    let (mut starts_before, mut ends_before) = (vec![0usize; rows + 1], vec![0usize; rows + 1]);
+    for (lo, hi) in spans {
+        starts_before[lo + 1] += 1;
+        ends_before[hi + 1] += 1;
+    }
+    for r in 0..rows {
+        starts_before[r + 1] += starts_before[r];
+        ends_before[r + 1] += ends_before[r];
+    }
+    // The bands, greedily as long as each holds at most `most` scans; None if that
+    // takes more than `parts` bands.
+    let cut = |most: usize| {
+        let (mut bands, mut a) = (Vec::new(), 0);
+        while a < rows {
+            let mut b = a + 1;
+            while b < rows && starts_before[b + 1] - ends_before[a] <= most {
+                b += 1;
+            }
+            bands.push(b - a);
+            a = b;
+        }
+        (bands.len() <= parts).then_some(bands)
+    };
+    let (mut low, mut high) = (0, starts_before[rows]);
+    while low < high {
+        let mid = (low + high) / 2;
+        if cut(mid).is_some() {
+            high = mid;
+        } else {
+            low = mid + 1;
+        }
+    }
+    cut(high).unwrap_or_else(|| vec![rows])
+}
+
 /// Calls `visit` on every cell from `from` (included) to `to` (excluded), Bresenham:
 /// the plain walk that `TiledGrid::add_beam` does a tile at a time, kept as the
 /// tests' reference for it.
@@ -135,5 +255,38 @@ mod tests {
         // The no-return beam clears straight up to the usable range, and no further.
         assert!(g.get(g.cell_of(0.05, 29.0)) < 0.0);
         assert!(g.get(g.cell_of(0.05, 31.0)) == 0.0);
+    }
+
+    #[test]
+    fn scans_drawn_in_bands_side_by_side_are_the_map_drawn_one_by_one() {
+        // A walk over 60 m with long beams (and no-return beams cleared to 30 m), so
+        // that beams cross many chunk rows and scans revisit cells, clamping them.
+        let cfg = GridConfig { resolution_m: 0.05, ..GridConfig::default() };
+        let sensor = SensorConfig { clear_on_no_return: true, ..SensorConfig::default() };
+        let scans: Vec<(Pose2, PreparedScan)> = (0..240)
+            .map(|k| {
+                let t = k as f64 * 0.25;
+                let pose = Pose2::new(t * 0.9 - 20.0, 12.0 * (t * 0.2).sin(), t * 0.37);
+                let ranges: Vec<f32> =
+                    (0..181).map(|b| if (b + k) % 23 == 0 { 81.9 } else { 2.0 + ((b * 7 + k * 3) % 50) as f32 * 0.4 }).collect();
+                (pose, PreparedScan::new(&ranges, -1.57, 0.0174, 81.9, &Pose2::IDENTITY, &sensor))
+            })
+            .collect();
+        let mut one_by_one = TiledGrid::with_threshold(cfg.resolution_m, cfg.occupied_threshold_log_odds);
+        for (pose, scan) in &scans {
+            integrate_scan(&mut one_by_one, &cfg, pose, scan);
+        }
+        let want = one_by_one.to_dense();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        for parallel in [false, true] {
+            let drawn = pool.install(|| draw_scans(&cfg, scans.len(), |k| (k % 17 != 5).then(|| scans[k].clone()), parallel));
+            let mut skipping = TiledGrid::with_threshold(cfg.resolution_m, cfg.occupied_threshold_log_odds);
+            for (_, (pose, scan)) in scans.iter().enumerate().filter(|(k, _)| k % 17 != 5) {
+                integrate_scan(&mut skipping, &cfg, pose, scan);
+            }
+            assert_eq!(drawn.to_dense(), skipping.to_dense(), "parallel {parallel}");
+            assert_ne!(drawn.to_dense(), want, "the scans left out are left out");
+        }
+        assert!(one_by_one.chunk_rows().0 >= 3, "the bands are more than one chunk row");
     }
 }

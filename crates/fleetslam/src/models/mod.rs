@@ -7,7 +7,7 @@ pub mod refine;
 pub mod scan;
 pub mod sensor;
 
-pub use mapping::{integrate_scan, integrate_scan_within};
+pub use mapping::{draw_scans, integrate_scan, integrate_scan_within};
 pub use motion::MotionModel;
 pub use refine::{refine_pose, Prior};
 pub use scan::PreparedScan;

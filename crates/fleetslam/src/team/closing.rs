@@ -21,7 +21,7 @@ use crate::geometry::Pose2;
 use crate::grid::TiledGrid;
 use crate::input::ScanRecord;
 use crate::loops::{close_team_loops, LoopStats, PathScan, Relation};
-use crate::models::{integrate_scan, PreparedScan};
+use crate::models::{draw_scans, integrate_scan, PreparedScan};
 
 use super::*;
 
@@ -117,12 +117,11 @@ impl LoopJob {
             .zip(poses)
             .map(|(path, poses)| path.iter().zip(poses).map(|(&(i, _), p)| (i, p)).collect())
             .collect();
-        let mut map = TiledGrid::with_threshold(c.grid.resolution_m, c.grid.occupied_threshold_log_odds);
-        for &(r, k) in &self.draws {
-            if let Some(scan) = &self.scans[r][k] {
-                integrate_scan(&mut map, &c.grid, &paths[r][k].1, &scan.prepare(&c.sensor));
-            }
-        }
+        let scan = |d: usize| {
+            let (r, k) = self.draws[d];
+            self.scans[r][k].as_ref().map(|scan| (paths[r][k].1, scan.prepare(&c.sensor)))
+        };
+        let map = draw_scans(&c.grid, self.draws.len(), scan, c.filter.parallel);
         ClosedLoops { paths, map, updates: self.updates, stats }
     }
 }
