@@ -83,9 +83,9 @@ pub fn integrate_scan_within(
 
 /// A new map of `count` scans with whole beams: `scan(k)` gives the k-th scan and
 /// its pose (None: left out). The same map, bit for bit, as `integrate_scan` on each
-/// in turn; with `parallel`, drawn side by side in bands of whole chunk rows with
-/// about as many scans each (every cell gets the same adds in the same order, from
-/// the one band that holds it). A scan is prepared once to find its rows, and again
+/// in turn; with `parallel`, drawn side by side in bands of whole chunk rows, cut so
+/// that the busiest holds as few scans as it can (every cell gets the same adds in
+/// the same order, from the one band that holds it). A scan is prepared once to find its rows, and again
 /// in each band it reaches: `scan` should be cheap next to drawing it.
 pub fn draw_scans(
     config: &GridConfig,
