@@ -41,7 +41,7 @@ class GridBands:
     cropped to its known cells passes it, :meth:`of_array` finds it when asked."""
 
     def __init__(self, shape: Tuple[int, int], rows: Callable[[int, int], np.ndarray],
-                 known_box: Optional[Tuple[int, int, int, int]]):
+                 known_box: Union[Optional[Tuple[int, int, int, int]], object]):
         self.shape = (int(shape[0]), int(shape[1]))
         self._known_box = known_box
         self._rows = rows
@@ -50,9 +50,7 @@ class GridBands:
     def of_array(cls, prob: np.ndarray) -> "GridBands":
         """An array held whole, as bands of its own dtype."""
         prob = np.asarray(prob)
-        bands = cls(prob.shape, lambda start, stop: prob[start:stop], None)
-        bands._known_box = _UNSEEN
-        return bands
+        return cls(prob.shape, lambda start, stop: prob[start:stop], _UNSEEN)
 
     @property
     def known_box(self) -> Optional[Tuple[int, int, int, int]]:

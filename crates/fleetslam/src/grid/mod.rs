@@ -446,21 +446,6 @@ impl TiledGrid {
         matches!((self.tile_at(tx, ty), other.tile_at(tx, ty)), (Some(a), Some(b)) if Arc::ptr_eq(a, b))
     }
 
-    /// Cell range (inclusive) of the allocated tiles, or None for an empty grid.
-    pub fn bounds(&self) -> Option<(Cell, Cell)> {
-        let mut lo = (i32::MAX, i32::MAX);
-        let mut hi = (i32::MIN, i32::MIN);
-        for ((tx, ty), _) in self.tiles() {
-            lo = (lo.0.min(tx), lo.1.min(ty));
-            hi = (hi.0.max(tx), hi.1.max(ty));
-        }
-        if lo.0 == i32::MAX {
-            return None;
-        }
-        let t = TILE_SIZE as i32;
-        Some(((lo.0 * t, lo.1 * t), (hi.0 * t + t - 1, hi.1 * t + t - 1)))
-    }
-
     /// The box of the observed cells: its lowest cell, width and height; None when no
     /// cell is observed. From the tiles' bit masks, without reading a cell.
     pub fn observed_box(&self) -> Option<(Cell, usize, usize)> {
@@ -636,7 +621,7 @@ mod tests {
         let g = TiledGrid::new(0.05);
         assert_eq!(g.get((0, 0)), 0.0);
         assert_eq!(g.get((-1000, 5000)), 0.0);
-        assert!(g.bounds().is_none());
+        assert!(g.observed_box().is_none());
     }
 
     #[test]
