@@ -130,11 +130,12 @@ def simulate(folder: Path, config: str) -> Path:
     return data
 
 
-def run_team(data: Path, out: Path, mode: str, seed: int = TEAM_SEED, overlap: bool = False) -> Dict:
-    """`fleetslam team` at PARTICLES; joins by map overlap only with `overlap`."""
+def run_team(data: Path, out: Path, mode: str, seed: int = TEAM_SEED, overlap: bool = False, team: str = "") -> Dict:
+    """`fleetslam team` at PARTICLES; joins by map overlap only with `overlap`; `team`:
+    more `[team]` lines."""
     out.parent.mkdir(parents=True, exist_ok=True)
     config = out.parent / f"{out.name}-config.toml"
-    config.write_text(f"[team]\njoin_by_overlap = {'true' if overlap else 'false'}\n")
+    config.write_text(f"[team]\njoin_by_overlap = {'true' if overlap else 'false'}\n{team}")
     r = run_cli("team", str(data), "-o", str(out), "--particles", str(PARTICLES), "--seed", str(seed),
                 "--mode", mode, "--config", str(config), "-q")
     assert r.returncode == 0, r.stderr
@@ -371,12 +372,19 @@ def test_fig8_join_mode_never_joins_robot2(fig8: Path, tmp_path: Path) -> None:
 # No detector: joins where the scans fit the map
 
 #: The simulator's own team (4 robots in two pairs far apart, wandering) without a
-#: detector, for 300 s: its robots come into the mapped part from other rooms, where
-#: the relay's meet in bare corridors, which fit anywhere along themselves.
-BLIND_DURATION_S = 300.0
-#: Team ATE bound (m) by the rule above. Measured, team seeds 1-6: 0.054 0.099 0.070
-#: 0.075 0.053 0.042 m, every robot joined by overlap at every seed.
+#: detector, for 400 s: its robots come into the mapped part from other rooms, where
+#: the relay's meet in bare corridors, which fit anywhere along themselves. From
+#: t = 354 s to 374 s robot2 drives at robot3 along the top corridor, about 0.43 m
+#: from it, and robot3 backs away before it in steps.
+BLIND_DURATION_S = 400.0
+#: Team ATE bound (m) by the rule above. Measured, team seeds 1-6: 0.061 0.068 0.062
+#: 0.070 0.059 0.046 m, every robot joined by overlap at every seed.
 BLIND_ATE_BOUND_M = 0.15
+#: robot3's ATE bound (m), with and without `[team] odometry_near_teammates`.
+#: Measured, team seeds 1-6: with it 0.060 0.067 0.061 0.065 0.056 0.050 m; without
+#: it 0.275 0.275 0.265 0.258 0.285 0.289 m (lodometry has it stand still while robot2
+#: pushes it back 0.9 m, and the loop graph's motion edges follow lodometry).
+PUSHED_ATE_BOUND_M = 0.15
 NO_DETECTOR = "\n[detector]\nrange_m = 0.0\n"
 
 
@@ -388,10 +396,16 @@ def blind_team(tmp_path_factory) -> Path:
     return data
 
 
-def test_robots_without_a_detector_join_where_their_scans_fit_the_map(blind_team: Path, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def blind_run(blind_team: Path, tmp_path_factory) -> Tuple[Path, Dict]:
+    """The blind team mapped at the defaults (joins by overlap on): (output, run.json)."""
+    out = tmp_path_factory.mktemp("blind_run") / "out"
+    return out, run_team(blind_team, out, "virtual", overlap=True)
+
+
+def test_robots_without_a_detector_join_where_their_scans_fit_the_map(blind_team: Path, blind_run, tmp_path: Path) -> None:
     names = [f"robot{i}" for i in range(4)]
-    out = tmp_path / "out"
-    run = run_team(blind_team, out, "virtual", overlap=True)
+    out, run = blind_run
     ev = check_virtual(blind_team, out, run, names)
     assert run["robots"]["robot0"]["joined_how"] == "origin"
     rows = [e for e in encounters(out) if e["via"] == "overlap"]
@@ -411,6 +425,25 @@ def test_robots_without_a_detector_join_where_their_scans_fit_the_map(blind_team
     # Turned off, nobody joins.
     run = run_team(blind_team, tmp_path / "off", "virtual", overlap=False)
     assert [n for n, r in run["robots"].items() if r["joined"]] == ["robot0"], run["robots"]
+
+
+def test_a_robot_pushed_along_a_corridor_by_a_teammate_it_cannot_detect_keeps_its_place(
+        blind_team: Path, blind_run, tmp_path: Path) -> None:
+    # robot3 backs away before robot2 along the top corridor (BLIND_DURATION_S). Its
+    # front end, which has no way to know where robot2 is, matches robot2's front for
+    # a wall and has it stand still. The filter does know: where robot3's scans
+    # strike robot2 in its particles, it moves robot3 by its raw odometry.
+    out, run = blind_run
+    ev = evaluate_team(out, blind_team, write_outputs=False)
+    assert ev.robots["robot3"].ate_rmse_m < PUSHED_ATE_BOUND_M, ev.robots["robot3"].ate_rmse_m
+    assert run["config"]["team"]["odometry_near_teammates"] is True
+    assert run["robots"]["robot3"]["updates_by_odometry"] > 0, run["robots"]["robot3"]
+    # Without it, robot3 is left behind.
+    off = tmp_path / "off"
+    run = run_team(blind_team, off, "virtual", overlap=True, team="odometry_near_teammates = false\n")
+    assert run["robots"]["robot3"]["joined"] and run["robots"]["robot3"]["updates_by_odometry"] == 0
+    ev = evaluate_team(off, blind_team, write_outputs=False)
+    assert ev.robots["robot3"].ate_rmse_m > PUSHED_ATE_BOUND_M, ev.robots["robot3"].ate_rmse_m
 
 
 def test_a_robot_in_another_building_never_joins_by_overlap(tmp_path: Path) -> None:

@@ -310,6 +310,7 @@ def run_team(
             "scans": r["scans"],
             "scans_in_map": r["scans_in_map"],
             "filter_updates": r["updates"],
+            "updates_by_odometry": r["updates_by_odometry"],
             "first_stamp": r["first_stamp"],
             "last_stamp": r["last_stamp"],
             "in_map_span": [spans[r["name"]][0][0], spans[r["name"]][-1][1]] if spans.get(r["name"]) else None,

@@ -267,6 +267,7 @@ impl PyTeamMapper {
             d.set_item("scans_read", r.scans_read)?;
             d.set_item("kept", r.kept)?;
             d.set_item("updates", r.updates)?;
+            d.set_item("updates_by_odometry", r.updates_by_odometry)?;
             d.set_item("first_stamp", r.first_stamp)?;
             d.set_item("last_stamp", r.last_stamp)?;
             d.set_item("joined", r.join.is_some())?;

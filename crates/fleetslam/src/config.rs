@@ -704,6 +704,13 @@ pub struct TeamConfig {
     pub detection_mask_s: f64,
     /// The fastest a robot moves (m/s), for the detection mask.
     pub robot_speed_mps: f64,
+    /// A particle in which a robot's scan strikes a teammate moves that robot by its
+    /// raw odometry for the update instead of by the front end's (lodometry's)
+    /// motion: a robot moving along beside it in a corridor looks like a wall to
+    /// the front end's scan matcher, which cannot know where its teammates are
+    /// when no detector saw them (docs/team.md, "Teammates and the front end").
+    /// For robots with odometry only.
+    pub odometry_near_teammates: bool,
     /// Later encounters between robots already in the map weigh the particles by
     /// how well the two robots' poses in each agree with the measurement (detector
     /// noise from team.toml, tempered by `[sensor] likelihood_scale`). Off by
@@ -741,6 +748,7 @@ impl Default for TeamConfig {
             join_time_s: 1.0,
             detection_mask_s: 1.0,
             robot_speed_mps: 0.5,
+            odometry_near_teammates: true,
             encounter_updates: false,
             join_by_overlap: true,
             overlap_every: 20,

@@ -28,6 +28,11 @@ pub struct Particle {
     pub log_weight: f64,
 }
 
+/// A particle sees a teammate in a scan when at least this many end points lie on
+/// it where its map has none (`ParticleFilter::sighting_weight`). A robot of 0.2 m
+/// radius 4 m away spans about 6 beams of a scan at 1 degree.
+const MIN_SIGHTED_POINTS: usize = 5;
+
 /// From this many particles on, a resampling copies and drops particles in parallel
 /// (with `[filter] parallel`). Measured: a 500-particle team 17% faster; Intel at 30
 /// particles 3% slower, so small filters stay serial.
@@ -175,6 +180,36 @@ impl ParticleFilter {
         self.resample_if_degenerate(step);
     }
 
+    /// The weight of the particles that see a teammate in `scan`, taken from
+    /// `instance`'s current pose moved on by `increment`, in [0, 1]: at least
+    /// `MIN_SIGHTED_POINTS` of its end points lie on one of `teammates` (within its
+    /// disc) where the particle's map cannot explain them (`SensorModel::unexplained`:
+    /// seen space, no wall near). A teammate's disc that only holds walls the map has
+    /// is no sighting: with robots cut from one log, another robot may stand where
+    /// this one sees only walls.
+    pub fn sighting_weight(&self, instance: usize, teammates: &Teammates, scan: &PreparedScan, increment: &Pose2) -> f64 {
+        if teammates.instances.is_empty() {
+            return 0.0;
+        }
+        let sees = |p: &Particle| {
+            let Some(me) = p.instances.get(instance) else { return false };
+            let pose = me.pose * *increment;
+            let discs = teammates.discs(&p.instances, instance, &pose, scan);
+            if discs.is_empty() {
+                return false;
+            }
+            let to_world = pose.transform();
+            let on_teammate = |&&(x, y): &&(f64, f64)| in_any(&discs, x, y);
+            let unexplained = |&(x, y): &(f64, f64)| {
+                let (wx, wy) = to_world.apply(x, y);
+                self.sensor.unexplained(&p.map, wx, wy)
+            };
+            scan.hits_in_robot.iter().filter(on_teammate).copied().filter(unexplained).nth(MIN_SIGHTED_POINTS - 1).is_some()
+        };
+        let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
+        self.particles.iter().zip(normalized_weights(&log_weights)).filter(|(p, _)| sees(p)).map(|(_, w)| w).sum()
+    }
+
     /// Adds `log_likelihood(particle)` to every particle's log weight (a measurement
     /// that is not a scan, such as a later encounter between two robots in the map),
     /// then resamples if the weights have degenerated.
@@ -279,6 +314,18 @@ pub struct Teammates {
 impl Teammates {
     pub const NONE: Teammates = Teammates { instances: Vec::new(), radius_m: 0.0 };
 
+    /// The teammates within reach of the scan, as discs in the robot's frame.
+    fn discs(
+        &self,
+        instances: &[RobotInstance],
+        updated: usize,
+        world_from_robot: &Pose2,
+        scan: &PreparedScan,
+    ) -> Vec<(f64, f64, f64)> {
+        let poses = self.instances.iter().filter(|&&j| j != updated).filter_map(|&j| instances.get(j)).map(|i| i.pose);
+        discs_within_reach(poses, self.radius_m, world_from_robot, scan)
+    }
+
     /// The scan without the end points near a teammate, or None when no teammate is
     /// near enough to matter (the common case: no copy is made).
     fn mask(
@@ -288,8 +335,8 @@ impl Teammates {
         world_from_robot: &Pose2,
         scan: &PreparedScan,
     ) -> Option<PreparedScan> {
-        let poses = self.instances.iter().filter(|&&j| j != updated).filter_map(|&j| instances.get(j)).map(|i| i.pose);
-        mask_near(poses, self.radius_m, world_from_robot, scan)
+        let discs = self.discs(instances, updated, world_from_robot, scan);
+        without_struck(&discs, scan)
     }
 }
 
@@ -301,20 +348,36 @@ pub fn mask_near(
     world_from_robot: &Pose2,
     scan: &PreparedScan,
 ) -> Option<PreparedScan> {
+    without_struck(&discs_within_reach(others, radius_m, world_from_robot, scan), scan)
+}
+
+/// `others` (world poses) within the scan's reach, as discs of `radius_m` in the
+/// frame of the robot at `world_from_robot`.
+fn discs_within_reach(
+    others: impl Iterator<Item = Pose2>,
+    radius_m: f64,
+    world_from_robot: &Pose2,
+    scan: &PreparedScan,
+) -> Vec<(f64, f64, f64)> {
     let robot_from_world = world_from_robot.inverse().transform();
-    let discs: Vec<(f64, f64, f64)> = others
+    others
         .map(|other| robot_from_world.apply(other.x, other.y))
         .filter(|&(x, y)| x.hypot(y) <= scan.reach_m + radius_m)
         .map(|(x, y)| (x, y, radius_m))
-        .collect();
+        .collect()
+}
+
+fn in_any(discs: &[(f64, f64, f64)], x: f64, y: f64) -> bool {
+    discs.iter().any(|&(cx, cy, r)| (x - cx).powi(2) + (y - cy).powi(2) <= r * r)
+}
+
+/// The scan without the end points in the discs, or None when none is struck.
+fn without_struck(discs: &[(f64, f64, f64)], scan: &PreparedScan) -> Option<PreparedScan> {
     // Copy the scan only when a teammate is struck: a teammate within reach is
     // common, one in the way of an end point is not (the scored points are a subset
     // of the hits).
-    let struck = |&(x, y): &(f64, f64)| discs.iter().any(|&(cx, cy, r)| (x - cx).powi(2) + (y - cy).powi(2) <= r * r);
-    if !scan.hits_in_robot.iter().any(struck) {
-        return None;
-    }
-    Some(scan.without_points_near(&discs))
+    let struck = !discs.is_empty() && scan.hits_in_robot.iter().any(|&(x, y)| in_any(discs, x, y));
+    struck.then(|| scan.without_points_near(discs))
 }
 
 /// Runs `f` on every particle, in parallel or not; `f` draws only from streams keyed
@@ -335,21 +398,19 @@ mod tests {
 
     fn corridor_scan(cfg: &Config) -> PreparedScan {
         // A robot in a corridor 2 m wide: beams to both walls.
-        let ranges: Vec<f32> = (0..181)
-            .map(|i| {
-                let a = -std::f64::consts::FRAC_PI_2 + i as f64 * std::f64::consts::PI / 180.0;
-                let s = a.sin().abs().max(1e-3);
-                (1.0 / s).min(8.0) as f32
-            })
-            .collect();
-        PreparedScan::new(
-            &ranges,
-            -std::f64::consts::FRAC_PI_2,
-            std::f64::consts::PI / 180.0,
-            81.9,
-            &Pose2::IDENTITY,
-            &cfg.sensor,
-        )
+        half_circle_scan(cfg, corridor_range)
+    }
+
+    /// The range at bearing `a` to the walls of a corridor 2 m wide (at most 8 m).
+    fn corridor_range(a: f64) -> f64 {
+        (1.0 / a.sin().abs().max(1e-3)).min(8.0)
+    }
+
+    /// A scan of 181 beams over the half circle ahead, ranges `range(bearing)`.
+    fn half_circle_scan(cfg: &Config, range: impl Fn(f64) -> f64) -> PreparedScan {
+        let step = std::f64::consts::PI / 180.0;
+        let ranges: Vec<f32> = (0..181).map(|i| range(-std::f64::consts::FRAC_PI_2 + i as f64 * step) as f32).collect();
+        PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, step, 81.9, &Pose2::IDENTITY, &cfg.sensor)
     }
 
     /// Every particle's pose, weight, path and map after 30 updates, as text.
@@ -450,6 +511,49 @@ mod tests {
         let clear = vec![at(0.0, 0.0), at(3.0, 0.0)];
         assert!(mates.mask(&clear, 0, &clear[0].pose, &scan).is_none());
         assert!(Teammates { instances: vec![0], radius_m: 0.35 }.mask(&instances, 0, &instances[0].pose, &scan).is_none());
+    }
+
+    #[test]
+    fn the_sighting_weight_is_the_weight_of_the_particles_whose_map_cannot_explain_the_teammate() {
+        let mut cfg = Config::default();
+        cfg.filter.particles = 4;
+        let mut f = ParticleFilter::new(&cfg);
+        // Every particle's map holds the empty corridor (walls at y = -1 and 1).
+        let corridor = corridor_scan(&cfg);
+        f.add_instance(|_, _| Pose2::IDENTITY);
+        f.update(0, Motion::Stay, &corridor, 0);
+        // The same place with a robot of 0.2 m radius 1.5 m ahead in the corridor.
+        let (cx, r) = (1.5f64, 0.2f64);
+        let ahead = half_circle_scan(&cfg, |a| {
+            // The beam (cos a, sin a) t meets the circle where t² - 2 t cx cos a + cx² - r² = 0.
+            let b = cx * a.cos();
+            let disc = b * b - (cx * cx - r * r);
+            let body = if disc >= 0.0 { b - disc.sqrt() } else { f64::INFINITY };
+            corridor_range(a).min(body)
+        });
+        assert!(ahead.hits_in_robot.iter().filter(|p| (p.0 - cx).hypot(p.1) < r + 0.01).count() >= 10);
+        // The teammate where the scan shows it (particles 0 and 2), against the wall,
+        // whose end points the map explains (1), and far away (3).
+        f.add_instance(|i, _| match i {
+            0 => Pose2::new(1.5, 0.0, 0.0),
+            1 => Pose2::new(0.0, 0.9, 0.0),
+            2 => Pose2::new(1.55, 0.05, 0.0),
+            _ => Pose2::new(100.0, 0.0, 0.0),
+        });
+        for (p, w) in f.particles.iter_mut().zip([0.1f64, 0.2, 0.3, 0.4]) {
+            p.log_weight = w.ln() + 7.0;
+        }
+        let mates = Teammates { instances: vec![1], radius_m: 0.35 };
+        let weight = f.sighting_weight(0, &mates, &ahead, &Pose2::IDENTITY);
+        assert!((weight - 0.4).abs() < 1e-12, "{weight}");
+        // The empty corridor shows no teammate.
+        assert_eq!(f.sighting_weight(0, &mates, &corridor, &Pose2::IDENTITY), 0.0);
+        // Its own instance is no teammate; no teammates, no weight.
+        assert_eq!(f.sighting_weight(1, &mates, &ahead, &Pose2::IDENTITY), 0.0);
+        assert_eq!(f.sighting_weight(0, &Teammates::NONE, &ahead, &Pose2::IDENTITY), 0.0);
+        // The scan taken 1 m further on (the pose moved by `increment`) puts the body
+        // 2.5 m down the corridor, where no particle has the teammate.
+        assert_eq!(f.sighting_weight(0, &mates, &ahead, &Pose2::new(1.0, 0.0, 0.0)), 0.0);
     }
 
     #[test]

@@ -47,6 +47,13 @@ impl SensorModel {
         }
     }
 
+    /// Whether an end point at world position (x, y) is one the map cannot explain:
+    /// it has seen the space around it and holds no wall within the search radius.
+    /// (An end point in unknown space may be a wall not mapped yet.)
+    pub fn unexplained(&self, grid: &TiledGrid, x_m: f64, y_m: f64) -> bool {
+        matches!(self.point_term(grid, x_m, y_m, grid.cell_of(x_m, y_m)), Term::Random)
+    }
+
     /// What one end point at world position (x, y), in `cell`, scores.
     #[inline]
     fn point_term(&self, grid: &TiledGrid, x_m: f64, y_m: f64, (cx, cy): (i32, i32)) -> Term {

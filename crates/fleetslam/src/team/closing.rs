@@ -207,10 +207,19 @@ impl TeamMapper {
             .enumerate()
             .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect())
             .collect();
+        // The motion edges follow the motions the filter took (raw odometry's where
+        // a robot's scan struck a teammate).
         let motions = paths
             .iter()
             .enumerate()
-            .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].motion_poses[i as usize]).collect())
+            .map(|(r, path)| {
+                let kept_motion = self.robots[r].kept_motion_poses();
+                let motion_of = |i: usize| match self.kept_position(r, i) {
+                    Some(p) => kept_motion[p],
+                    None => self.robots[r].motion_poses[i],
+                };
+                path.iter().map(|&(i, _)| motion_of(i as usize)).collect()
+            })
             .collect();
         let scans = paths
             .iter()

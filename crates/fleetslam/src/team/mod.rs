@@ -467,6 +467,7 @@ impl TeamMapper {
         }
         robot.attached.push(here);
         robot.kept_masks.push(Vec::new());
+        robot.by_odometry.push(false);
         p
     }
 
@@ -507,7 +508,9 @@ impl TeamMapper {
         robot.join = Some(JoinInfo { stamp_secs: robot.kept_stamp(p), via });
     }
 
-    /// The other robots' instances that are at about time `stamp`.
+    /// The other robots' instances that are at about time `stamp`. A causal
+    /// instance at its robot's last kept scan stands for the robot until its last
+    /// scan read: decimation skipped the scans since, so it has not moved far.
     fn teammates(&self, r: usize, stamp: f64) -> Teammates {
         let tol = self.config.team.teammate_time_s;
         let mut instances = Vec::new();
@@ -515,11 +518,14 @@ impl TeamMapper {
             if q == r {
                 continue;
             }
-            for c in [&other.causal, &other.acausal].into_iter().flatten() {
-                if let Some(at) = c.at {
-                    if (other.kept_stamp(at) - stamp).abs() <= tol {
-                        instances.push(c.instance);
-                    }
+            let latest = other.kept.len().checked_sub(1);
+            let read_until = other.stamps.last().copied().unwrap_or(f64::NEG_INFINITY);
+            for (c, causal) in [(&other.causal, true), (&other.acausal, false)] {
+                let Some((at, instance)) = c.as_ref().and_then(|c| Some((c.at?, c.instance))) else { continue };
+                let from = other.kept_stamp(at);
+                let until = if causal && Some(at) == latest { read_until.max(from) } else { from };
+                if stamp >= from - tol && stamp <= until + tol {
+                    instances.push(instance);
                 }
             }
         }
@@ -539,11 +545,11 @@ impl TeamMapper {
             return false;
         }
         let p = p as usize;
-        let motion = match c.at {
+        let (instance, at) = (c.instance, c.at);
+        let motion = match at {
             None => Motion::Stay,
-            Some(prev) => Motion::Forward(robot.kept_pose(prev).between(&robot.kept_pose(p))),
+            Some(prev) => Motion::Forward(self.increment(r, instance, prev, p, true)),
         };
-        let instance = c.instance;
         self.update(r, instance, p, motion);
         if let Some(c) = self.robots[r].causal.as_mut() {
             c.next = p as isize + 1;
@@ -563,8 +569,8 @@ impl TeamMapper {
         let p = c.next as usize;
         let later = c.at.unwrap_or(p + 1);
         // Ā on the increment that led from scan p to the later scan the instance is at.
-        let motion = Motion::Reverse(robot.kept_pose(p).between(&robot.kept_pose(later)));
         let instance = c.instance;
+        let motion = Motion::Reverse(self.increment(r, instance, p, later, false));
         self.update(r, instance, p, motion);
         if let Some(c) = self.robots[r].acausal.as_mut() {
             c.next = p as isize - 1;
@@ -572,6 +578,27 @@ impl TeamMapper {
         }
         self.fire(r, InstanceKind::Acausal, p);
         true
+    }
+
+    /// Robot r's motion from kept scan `from` to the next, `to` (`from + 1`), for
+    /// its instance `instance` (at `from` when causal, at `to` when acausal): the
+    /// motion source's, or its raw odometry's where the particles of more than half
+    /// the weight see a teammate in the scan at `to`, the scan whose match made the
+    /// front end's motion (`[team] odometry_near_teammates`). The choice is kept for
+    /// the loop graph's motion edges.
+    fn increment(&mut self, r: usize, instance: usize, from: usize, to: usize, causal: bool) -> Pose2 {
+        let robot = &self.robots[r];
+        let wanted =
+            self.config.team.odometry_near_teammates && self.config.input.motion == MotionSource::Lodometry && robot.has_odometry;
+        let by_odometry = wanted && {
+            let scan = self.kept_scan(r, to);
+            let teammates = self.teammates(r, robot.kept_stamp(to));
+            let instance_to_scan = if causal { robot.kept_pose(from).between(&robot.kept_pose(to)) } else { Pose2::IDENTITY };
+            self.filter.sighting_weight(instance, &teammates, &scan, &instance_to_scan) > 0.5
+        };
+        let robot = &mut self.robots[r];
+        robot.by_odometry[to] = by_odometry;
+        robot.kept_increment(from, to)
     }
 
     fn update(&mut self, r: usize, instance: usize, p: usize, motion: Motion) {

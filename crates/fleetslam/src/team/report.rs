@@ -23,6 +23,9 @@ pub struct RobotReport {
     pub in_map: Option<(usize, usize)>,
     /// Scans that entered the filter (causal and acausal updates), best particle.
     pub updates: usize,
+    /// Updates that moved it by raw odometry, its scan showing a teammate
+    /// (`[team] odometry_near_teammates`).
+    pub updates_by_odometry: usize,
     pub first_stamp: f64,
     pub last_stamp: f64,
     /// Its tries to join by map overlap (`overlap.rs`): searches made, matches
@@ -208,6 +211,7 @@ impl TeamMapper {
                     join: robot.join.clone(),
                     in_map,
                     updates: causal.len() + acausal.len(),
+                    updates_by_odometry: robot.by_odometry.iter().filter(|&&b| b).count(),
                     first_stamp: robot.records.first().map(|x| x.stamp_secs).unwrap_or(0.0),
                     last_stamp: robot.records.last().map(|x| x.stamp_secs).unwrap_or(0.0),
                     overlap_tries: robot.overlap.tries,

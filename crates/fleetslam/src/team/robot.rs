@@ -55,6 +55,10 @@ pub(super) struct Robot {
     pub(super) ahead: VecDeque<FrontEndAhead>,
     /// Per kept position, the discs (robot frame) its scan is masked with.
     pub(super) kept_masks: Vec<Vec<(f64, f64, f64)>>,
+    /// Per kept position, whether the filter moved the robot to it from the kept
+    /// scan before by raw odometry (its scan likely struck a teammate) instead of
+    /// by the motion source.
+    pub(super) by_odometry: Vec<bool>,
     /// Its tries to join by map overlap.
     pub(super) overlap: OverlapState,
 }
@@ -83,6 +87,7 @@ impl Robot {
             recent_seen: VecDeque::new(),
             ahead: VecDeque::new(),
             kept_masks: Vec::new(),
+            by_odometry: Vec::new(),
             overlap: OverlapState::default(),
         }
     }
@@ -93,6 +98,38 @@ impl Robot {
 
     pub(super) fn kept_pose(&self, p: usize) -> Pose2 {
         self.motion_poses[self.kept[p]]
+    }
+
+    /// The motion from kept position `from` to `to`: raw odometry's where the filter
+    /// took it into `to` (`by_odometry`), else the motion source's.
+    pub(super) fn kept_increment(&self, from: usize, to: usize) -> Pose2 {
+        if self.by_odometry[to] {
+            self.records[self.kept[from]].odom.between(&self.records[self.kept[to]].odom)
+        } else {
+            self.kept_pose(from).between(&self.kept_pose(to))
+        }
+    }
+
+    /// The kept scans' poses chained by the motions the filter took between them
+    /// (`kept_increment`), from the motion source's pose at the first: the motion
+    /// source's poses themselves up to the first increment by odometry, and from
+    /// each one on, moved by it.
+    pub(super) fn kept_motion_poses(&self) -> Vec<Pose2> {
+        let mut poses: Vec<Pose2> = Vec::with_capacity(self.kept.len());
+        // chained · motion source⁻¹, once an increment came from odometry.
+        let mut offset: Option<Pose2> = None;
+        for p in 0..self.kept.len() {
+            let pose = match poses.last() {
+                Some(&last) if self.by_odometry[p] => {
+                    let chained = last * self.kept_increment(p - 1, p);
+                    offset = Some(chained * self.kept_pose(p).inverse());
+                    chained
+                }
+                _ => offset.map_or(self.kept_pose(p), |o| o * self.kept_pose(p)),
+            };
+            poses.push(pose);
+        }
+        poses
     }
 
     /// The motion source's pose at time `t`, interpolated between the scans read so
