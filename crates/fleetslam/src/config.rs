@@ -704,12 +704,13 @@ pub struct TeamConfig {
     pub detection_mask_s: f64,
     /// The fastest a robot moves (m/s), for the detection mask.
     pub robot_speed_mps: f64,
-    /// A particle in which a robot's scan strikes a teammate moves that robot by its
-    /// raw odometry for the update instead of by the front end's (lodometry's)
-    /// motion: a robot moving along beside it in a corridor looks like a wall to
-    /// the front end's scan matcher, which cannot know where its teammates are
-    /// when no detector saw them (docs/team.md, "Teammates and the front end").
-    /// For robots with odometry only.
+    /// Where the particles of more than half the weight see a teammate in a robot's
+    /// scan (end points on it that their map cannot explain), the update moves that
+    /// robot by its raw odometry instead of by the front end's (lodometry's) motion,
+    /// and so do the loop graph's motion edges: a robot moving along beside it in a
+    /// corridor looks like a wall to the front end's scan matcher, which cannot know
+    /// where its teammates are when no detector saw them (docs/team.md, "Teammates
+    /// and the front end"). For robots with odometry only.
     pub odometry_near_teammates: bool,
     /// Later encounters between robots already in the map weigh the particles by
     /// how well the two robots' poses in each agree with the measurement (detector

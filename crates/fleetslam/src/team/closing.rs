@@ -208,7 +208,7 @@ impl TeamMapper {
             .map(|(r, path)| path.iter().map(|&(i, _)| self.robots[r].stamps[i as usize]).collect())
             .collect();
         // The motion edges follow the motions the filter took (raw odometry's where
-        // a robot's scan struck a teammate).
+        // a robot's scan showed a teammate).
         let motions = paths
             .iter()
             .enumerate()

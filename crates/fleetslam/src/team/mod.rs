@@ -591,10 +591,12 @@ impl TeamMapper {
         let wanted =
             self.config.team.odometry_near_teammates && self.config.input.motion == MotionSource::Lodometry && robot.has_odometry;
         let by_odometry = wanted && {
-            let scan = self.kept_scan(r, to);
             let teammates = self.teammates(r, robot.kept_stamp(to));
-            let instance_to_scan = if causal { robot.kept_pose(from).between(&robot.kept_pose(to)) } else { Pose2::IDENTITY };
-            self.filter.sighting_weight(instance, &teammates, &scan, &instance_to_scan) > 0.5
+            !teammates.instances.is_empty() && {
+                let scan = self.kept_scan(r, to);
+                let instance_to_scan = if causal { robot.kept_pose(from).between(&robot.kept_pose(to)) } else { Pose2::IDENTITY };
+                self.filter.sighting_weight(instance, &teammates, &scan, &instance_to_scan) > 0.5
+            }
         };
         let robot = &mut self.robots[r];
         robot.by_odometry[to] = by_odometry;

@@ -56,7 +56,7 @@ pub(super) struct Robot {
     /// Per kept position, the discs (robot frame) its scan is masked with.
     pub(super) kept_masks: Vec<Vec<(f64, f64, f64)>>,
     /// Per kept position, whether the filter moved the robot to it from the kept
-    /// scan before by raw odometry (its scan likely struck a teammate) instead of
+    /// scan before by raw odometry (its scan likely showed a teammate) instead of
     /// by the motion source.
     pub(super) by_odometry: Vec<bool>,
     /// Its tries to join by map overlap.
