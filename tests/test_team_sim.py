@@ -431,8 +431,9 @@ def test_a_robot_pushed_along_a_corridor_by_a_teammate_it_cannot_detect_keeps_it
         blind_team: Path, blind_run, tmp_path: Path) -> None:
     # robot3 backs away before robot2 along the top corridor (BLIND_DURATION_S). Its
     # front end, which has no way to know where robot2 is, matches robot2's front for
-    # a wall and has it stand still. The filter does know: where robot3's scans
-    # strike robot2 in its particles, it moves robot3 by its raw odometry.
+    # a wall and has it stand still. The filter does know: where its particles see
+    # robot2 in robot3's scans, in space their maps hold empty, it moves robot3 by
+    # its raw odometry.
     out, run = blind_run
     ev = evaluate_team(out, blind_team, write_outputs=False)
     assert ev.robots["robot3"].ate_rmse_m < PUSHED_ATE_BOUND_M, ev.robots["robot3"].ate_rmse_m
