@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fleetslam.io import FormatError, read_tum, write_tum
+from fleetslam.io.tum import TUM_ROWS_PER_WRITE
 
 
 def test_round_trip_keeps_unix_stamps_and_yaw(tmp_path):
@@ -26,6 +27,24 @@ def test_round_trip_keeps_unix_stamps_and_yaw(tmp_path):
     assert np.allclose(poses_back[:, :2], poses[:, :2], atol=1e-6)
     yaw_gap = (poses_back[:, 2] - poses[:, 2] + math.pi) % (2 * math.pi) - math.pi
     assert np.max(np.abs(yaw_gap)) < 1e-8
+
+
+def test_the_lines_are_numpys_savetxt_lines_across_blocks(tmp_path):
+    # More rows than one block of writing, with a NaN, a negative zero and a long stamp.
+    n = 2 * TUM_ROWS_PER_WRITE + 7
+    rng = np.random.default_rng(3)
+    stamps = 1232658478.161285 + np.arange(n) * 0.61
+    poses = np.column_stack([rng.uniform(-400, 400, n), rng.uniform(-250, 250, n), rng.uniform(-4, 4, n)])
+    poses[5, 0], poses[6, 1] = math.nan, -0.0
+    path = write_tum(tmp_path / "t.tum", stamps, poses)
+    half = 0.5 * poses[:, 2]
+    table = np.column_stack([stamps, poses[:, 0], poses[:, 1], np.zeros(n), np.zeros(n), np.zeros(n),
+                             np.sin(half), np.cos(half)])
+    expected = tmp_path / "expected.txt"
+    np.savetxt(expected, table, fmt=["%.6f"] * 4 + ["%.9f"] * 4)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "# timestamp x y z qx qy qz qw"
+    assert lines[1:] == expected.read_text().splitlines()
 
 
 def test_general_quaternion_and_comments(tmp_path):

@@ -16,6 +16,7 @@ from .errors import FormatError, PathLike, number_rows
 
 TUM_HEADER = "timestamp x y z qx qy qz qw"
 TUM_FIELDS = ("timestamp", "x", "y", "z", "qx", "qy", "qz", "qw")
+TUM_ROWS_PER_WRITE = 10_000
 
 
 def write_tum(path: PathLike, stamps_secs: np.ndarray, poses: np.ndarray) -> Path:
@@ -45,7 +46,12 @@ def write_tum(path: PathLike, stamps_secs: np.ndarray, poses: np.ndarray) -> Pat
                 [stamps_secs, poses[:, 0], poses[:, 1], zeros, zeros, zeros,
                  np.sin(half_theta), np.cos(half_theta)]
             )
-            np.savetxt(f, table, fmt=["%.6f"] * 4 + ["%.9f"] * 4)
+            # The lines np.savetxt writes, formatted by one % per block of rows, not
+            # one per row (a team's hour is 70,000 lines).
+            row = " ".join(["%.6f"] * 4 + ["%.9f"] * 4) + "\n"
+            for start in range(0, len(table), TUM_ROWS_PER_WRITE):
+                block = table[start:start + TUM_ROWS_PER_WRITE]
+                f.write((row * len(block)) % tuple(block.ravel().tolist()))
     return path
 
 

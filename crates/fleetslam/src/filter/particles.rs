@@ -148,13 +148,17 @@ impl ParticleFilter {
         if climbs {
             self.stats.refined_updates += 1;
         }
-        // One pass over the particles, the paper's update in order; M and the path come
-        // in the same pass as S, while the particle's tiles are still in cache. (The
-        // resampling afterwards copies the updated maps and paths: each child gets what
-        // updating it after the copy would give.)
+        // The paper's update in order: A, S, M, the path. With end points only, M is
+        // cheap and comes in the same pass as S, while the particle's tiles are still
+        // in cache (the resampling afterwards copies the updated maps and paths: each
+        // child gets what updating it after the copy would give). With whole beams M
+        // is most of the update, so it waits for the resampling's draw and goes only
+        // to the particles drawn, once each: the same maps, without the work on those
+        // the resampling drops.
         let grid = &self.grid;
-        for_each_particle(&mut self.particles, self.parallel, |i, p| {
-            let Some(before) = p.instances.get(instance).map(|r| r.pose) else { return };
+        let m_after_resampling = grid.particle_free_m.is_infinite();
+        let pending: Vec<Option<(Pose2, Option<PreparedScan>)>> = map_particles(&mut self.particles, self.parallel, |i, p| {
+            let before = p.instances.get(instance)?.pose;
             let mut rng = stream(seed, step, i as u64);
             // A (a causal instance) or Ā (an acausal one, back in time): the drawn pose.
             let drawn = match motion {
@@ -167,17 +171,36 @@ impl ParticleFilter {
             // The optional climb (`[refine]`), then S against the particle's own map: the weight.
             let (pose, log_likelihood) = refine_pose(refine, sensor, &p.map, drawn, masked.as_ref().unwrap_or(scan), prior);
             p.log_weight += log_likelihood;
-            // M: the scan into the particle's map at its pose (masked anew if the climb moved it).
+            // M's scan, masked anew if the climb moved the pose; M itself now or later.
             let masked = if pose == drawn { masked } else { teammates.mask(&p.instances, instance, &pose, scan) };
-            integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
+            if !m_after_resampling {
+                integrate_scan_within(&mut p.map, grid, &pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
+            }
             // The path: the instance's pose and a node on its ancestry chain.
-            let Some(robot) = p.instances.get_mut(instance) else { return };
+            let robot = p.instances.get_mut(instance)?;
             robot.pose = pose;
             robot.path = Some(PathNode::push(robot.path.take(), tag, pose));
+            m_after_resampling.then_some((pose, masked))
         });
 
-        // The resampling, when the weights have degenerated (effective sample size low).
-        self.resample_if_degenerate(step);
+        // The resampling's draw, when the weights have degenerated (effective sample
+        // size low); M for the particles it keeps; then the copies.
+        let parents = self.resampling_parents(step);
+        if m_after_resampling {
+            let mut drawn = vec![parents.is_none(); self.particles.len()];
+            for &k in parents.iter().flatten() {
+                drawn[k] = true;
+            }
+            let grid = &self.grid;
+            for_each_particle(&mut self.particles, self.parallel, |i, p| {
+                if let (true, Some((pose, masked))) = (drawn[i], &pending[i]) {
+                    integrate_scan_within(&mut p.map, grid, pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
+                }
+            });
+        }
+        if let Some(parents) = parents {
+            self.resample_from(&parents);
+        }
     }
 
     /// The weight of the particles that see a teammate in `scan`, taken from
@@ -225,51 +248,63 @@ impl ParticleFilter {
     /// Resamples (systematic) when the effective sample size is below the threshold,
     /// else normalises the weights.
     fn resample_if_degenerate(&mut self, step: u64) {
+        if let Some(parents) = self.resampling_parents(step) {
+            self.resample_from(&parents);
+        }
+    }
+
+    /// The resampling's draw (systematic: each new particle's parent) when the
+    /// effective sample size is below the threshold; else None, the weights normalised.
+    fn resampling_parents(&mut self, step: u64) -> Option<Vec<usize>> {
         let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
         let weights = normalized_weights(&log_weights);
         let ess = effective_sample_size(&weights);
         self.stats.last_effective_sample_size = ess;
         if ess < self.resample_threshold * self.particles.len() as f64 {
-            let parents = systematic(&weights, &mut stream(self.seed, step, RESAMPLE_LANE));
-            // A parent's last child takes the parent itself; the others get copies
-            // (which share its tiles and path).
-            let mut children_left = vec![0usize; self.particles.len()];
-            for &k in &parents {
-                children_left[k] += 1;
-            }
-            let takes: Vec<bool> = parents
-                .iter()
-                .map(|&k| {
-                    children_left[k] -= 1;
-                    children_left[k] == 0
-                })
-                .collect();
-            let mut old: Vec<Option<Particle>> = std::mem::take(&mut self.particles).into_iter().map(Some).collect();
-            // The copies first (in parallel: each is a slot table and its tile counts),
-            // then the takes; the unchosen particles are dropped in parallel too.
-            let parallel = self.parallel && old.len() >= PARALLEL_RESAMPLING_MIN;
-            let copy = |(&k, &take): (&usize, &bool)| if take { None } else { old[k].clone() };
-            let mut copies: Vec<Option<Particle>> = if parallel {
-                parents.par_iter().zip(&takes).map(copy).collect()
-            } else {
-                parents.iter().zip(&takes).map(copy).collect()
-            };
-            self.particles = parents
-                .iter()
-                .zip(&takes)
-                .zip(copies.iter_mut())
-                .filter_map(|((&k, &take), copy)| if take { old[k].take() } else { copy.take() })
-                .map(|c| Particle { log_weight: 0.0, ..c })
-                .collect();
-            if parallel {
-                old.into_par_iter().for_each(drop);
-            }
-            self.stats.resamples += 1;
-        } else {
-            for (p, w) in self.particles.iter_mut().zip(&weights) {
-                p.log_weight = w.ln();
-            }
+            return Some(systematic(&weights, &mut stream(self.seed, step, RESAMPLE_LANE)));
         }
+        for (p, w) in self.particles.iter_mut().zip(&weights) {
+            p.log_weight = w.ln();
+        }
+        None
+    }
+
+    /// The particles replaced by copies of `parents`, weights reset.
+    fn resample_from(&mut self, parents: &[usize]) {
+        // A parent's last child takes the parent itself; the others get copies
+        // (which share its tiles and path).
+        let mut children_left = vec![0usize; self.particles.len()];
+        for &k in parents {
+            children_left[k] += 1;
+        }
+        let takes: Vec<bool> = parents
+            .iter()
+            .map(|&k| {
+                children_left[k] -= 1;
+                children_left[k] == 0
+            })
+            .collect();
+        let mut old: Vec<Option<Particle>> = std::mem::take(&mut self.particles).into_iter().map(Some).collect();
+        // The copies first (in parallel: each is a slot table and its tile counts),
+        // then the takes; the unchosen particles are dropped in parallel too.
+        let parallel = self.parallel && old.len() >= PARALLEL_RESAMPLING_MIN;
+        let copy = |(&k, &take): (&usize, &bool)| if take { None } else { old[k].clone() };
+        let mut copies: Vec<Option<Particle>> = if parallel {
+            parents.par_iter().zip(&takes).map(copy).collect()
+        } else {
+            parents.iter().zip(&takes).map(copy).collect()
+        };
+        self.particles = parents
+            .iter()
+            .zip(&takes)
+            .zip(copies.iter_mut())
+            .filter_map(|((&k, &take), copy)| if take { old[k].take() } else { copy.take() })
+            .map(|c| Particle { log_weight: 0.0, ..c })
+            .collect();
+        if parallel {
+            old.into_par_iter().for_each(drop);
+        }
+        self.stats.resamples += 1;
     }
 
     /// Index of the particle with the highest weight (the first, on ties).
@@ -392,6 +427,19 @@ fn for_each_particle(particles: &mut [Particle], parallel: bool, f: impl Fn(usiz
     }
 }
 
+/// `f` on every particle as `for_each_particle` does, its results in particle order.
+fn map_particles<T: Send>(
+    particles: &mut [Particle],
+    parallel: bool,
+    f: impl Fn(usize, &mut Particle) -> T + Sync + Send,
+) -> Vec<T> {
+    if parallel {
+        particles.par_iter_mut().enumerate().with_max_len(4).map(|(i, p)| f(i, p)).collect()
+    } else {
+        particles.iter_mut().enumerate().map(|(i, p)| f(i, p)).collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,19 +461,26 @@ mod tests {
         PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, step, 81.9, &Pose2::IDENTITY, &cfg.sensor)
     }
 
+    /// A filter of one instance after `updates` updates with the corridor scan: the
+    /// first standing still, the others moving by `increment`.
+    fn corridor_run(cfg: &Config, updates: u32, increment: Pose2) -> ParticleFilter {
+        let mut f = ParticleFilter::new(cfg);
+        f.add_instance(|_, _| Pose2::IDENTITY);
+        let scan = corridor_scan(cfg);
+        f.update(0, Motion::Stay, &scan, 0);
+        for t in 1..updates {
+            f.update(0, Motion::Forward(increment), &scan, t);
+        }
+        f
+    }
+
     /// Every particle's pose, weight, path and map after 30 updates, as text.
     fn run(parallel: bool, particles: usize) -> Vec<String> {
         let mut cfg = Config::default();
         cfg.filter.particles = particles;
         cfg.filter.parallel = parallel;
         cfg.filter.seed = 11;
-        let mut f = ParticleFilter::new(&cfg);
-        f.add_instance(|_, _| Pose2::IDENTITY);
-        let scan = corridor_scan(&cfg);
-        f.update(0, Motion::Stay, &scan, 0);
-        for t in 1..30 {
-            f.update(0, Motion::Forward(Pose2::new(0.05, 0.0, 0.0)), &scan, t);
-        }
+        let f = corridor_run(&cfg, 30, Pose2::new(0.05, 0.0, 0.0));
         assert!(f.stats.resamples > 0, "the run must resample to test it");
         f.particles
             .iter()
@@ -446,6 +501,31 @@ mod tests {
         // Below and above PARALLEL_RESAMPLING_MIN: serial and parallel resampling.
         for particles in [40, PARALLEL_RESAMPLING_MIN + 20] {
             assert!(run(true, particles) == run(false, particles), "{particles} particles");
+        }
+    }
+
+    #[test]
+    fn every_particles_map_is_its_own_paths_scans_whichever_the_order_of_m() {
+        // Whole beams (M after the resampling's draw, for the particles drawn) and end
+        // points (M in the pass of S): each particle's map, after resamplings, is its
+        // path's scans added at its path's poses, each once, in order.
+        for free_m in [f64::INFINITY, 0.0] {
+            let mut cfg = Config::default();
+            cfg.filter.particles = 40;
+            cfg.filter.seed = 5;
+            cfg.grid.particle_free_m = free_m;
+            let f = corridor_run(&cfg, 25, Pose2::new(0.05, 0.0, 0.02));
+            let scan = corridor_scan(&cfg);
+            assert!(f.stats.resamples > 2, "the run must resample to test it");
+            for (i, p) in f.particles.iter().enumerate() {
+                let mut own = TiledGrid::with_threshold(cfg.grid.resolution_m, cfg.grid.occupied_threshold_log_odds);
+                let path = PathNode::path(&p.instances[0].path);
+                assert_eq!(path.len(), 25);
+                for (_, pose) in &path {
+                    integrate_scan_within(&mut own, &cfg.grid, pose, &scan, free_m);
+                }
+                assert!(own.to_dense() == p.map.to_dense(), "particle {i}, free_m {free_m}");
+            }
         }
     }
 

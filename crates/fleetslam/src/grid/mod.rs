@@ -762,6 +762,10 @@ mod tests {
         for i in 0..200 {
             a.add((i * 7 % 90 - 45, i * 11 % 70 - 35), 1.0, 5.0);
         }
+        // Occupied cells (threshold 0.5) that the row beam below makes free.
+        for x in (-30..30).step_by(2) {
+            a.add((x, -1), 0.7, 5.0);
+        }
         let mut b = a.clone();
         let beams = [((0, 0), (80, -37)), ((-3, 5), (-90, 60)), ((10, 10), (10, 10)), ((-33, -1), (31, -1)), ((5, -70), (5, 70))];
         for &(from, to) in &beams {
@@ -770,9 +774,11 @@ mod tests {
             crate::models::mapping::trace(from, to, |c| b.add(c, -0.4, 5.0));
             b.add(to, 0.85, 5.0);
         }
+        // The values, and the bit masks the sensor model reads.
         for y in -80..80 {
             for x in -100..100 {
                 assert_eq!(a.get((x, y)), b.get((x, y)), "cell ({x}, {y})");
+                assert_eq!(a.state((x, y)), b.state((x, y)), "cell ({x}, {y})");
             }
         }
     }
