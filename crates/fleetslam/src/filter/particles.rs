@@ -187,13 +187,13 @@ impl ParticleFilter {
         // size low); M for the particles it keeps; then the copies.
         let parents = self.resampling_parents(step);
         if m_after_resampling {
-            let mut drawn = vec![parents.is_none(); self.particles.len()];
+            let mut kept = vec![parents.is_none(); self.particles.len()];
             for &k in parents.iter().flatten() {
-                drawn[k] = true;
+                kept[k] = true;
             }
             let grid = &self.grid;
-            for_each_particle(&mut self.particles, self.parallel, |i, p| {
-                if let (true, Some((pose, masked))) = (drawn[i], &pending[i]) {
+            map_particles(&mut self.particles, self.parallel, |i, p| {
+                if let (true, Some((pose, masked))) = (kept[i], &pending[i]) {
                     integrate_scan_within(&mut p.map, grid, pose, masked.as_ref().unwrap_or(scan), grid.particle_free_m);
                 }
             });
@@ -415,19 +415,11 @@ fn without_struck(discs: &[(f64, f64, f64)], scan: &PreparedScan) -> Option<Prep
     struck.then(|| scan.without_points_near(discs))
 }
 
-/// Runs `f` on every particle, in parallel or not; `f` draws only from streams keyed
-/// by the particle's index, so both give the same result. In parallel, at most four
-/// particles a task: with rayon's own split, one thread sat idle at the end of some
-/// updates (a 600 s team at 500 particles kept 1.86 of 2 cores busy, 1.90 so).
-fn for_each_particle(particles: &mut [Particle], parallel: bool, f: impl Fn(usize, &mut Particle) + Sync + Send) {
-    if parallel {
-        particles.par_iter_mut().enumerate().with_max_len(4).for_each(|(i, p)| f(i, p));
-    } else {
-        particles.iter_mut().enumerate().for_each(|(i, p)| f(i, p));
-    }
-}
-
-/// `f` on every particle as `for_each_particle` does, its results in particle order.
+/// Runs `f` on every particle, in parallel or not, and returns its results in particle
+/// order; `f` draws only from streams keyed by the particle's index, so both give the
+/// same result. In parallel, at most four particles a task: with rayon's own split,
+/// one thread sat idle at the end of some updates (a 600 s team at 500 particles kept
+/// 1.86 of 2 cores busy, 1.90 so).
 fn map_particles<T: Send>(
     particles: &mut [Particle],
     parallel: bool,
