@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fleetslam import _native
-from fleetslam.config import load_config
+from fleetslam.config import TEAM_PARTICLES, load_config
 from fleetslam.team import load_team
 
 
@@ -28,7 +28,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--team", type=Path, help="a team folder (default: simulate one)")
     ap.add_argument("--duration", type=float, default=600.0, help="simulated seconds (default 600)")
-    ap.add_argument("--particles", type=int, default=30)
+    ap.add_argument("--particles", type=int, default=TEAM_PARTICLES, help=f"default {TEAM_PARTICLES}, a team's")
     ap.add_argument("--bins", type=int, default=6)
     args = ap.parse_args()
     folder = args.team

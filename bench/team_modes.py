@@ -4,7 +4,7 @@ Simulates a team (or takes a team folder with truth/), runs `fleetslam team` in
 known, join and virtual mode, and prints a Markdown table: per mode and robot the
 coverage (share of its scans in the map), ATE RMSE, and the map's precision/recall.
 
-    python3 bench/team_modes.py --duration 600 --particles 30 --seeds 1 2 3 -o /tmp/modes
+    python3 bench/team_modes.py --duration 600 --seeds 1 2 3 -o /tmp/modes
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fleetslam.config import TEAM_PARTICLES
 from fleetslam.evaluation.team import evaluate_team
 
 
@@ -24,7 +25,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=300.0)
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--sim-seed", type=int, default=1)
-    ap.add_argument("--particles", type=int, default=30)
+    ap.add_argument("--particles", type=int, default=TEAM_PARTICLES, help=f"default {TEAM_PARTICLES}, a team's")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1], help="filter seeds (a table per seed, then a summary)")
     ap.add_argument("--modes", nargs="+", default=["known", "join", "virtual"])
     ap.add_argument("-o", "--output", type=Path, required=True)

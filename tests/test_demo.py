@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from fleetslam.config import TEAM_PARTICLES
+
 pytestmark = pytest.mark.slow
 
 
@@ -24,6 +26,8 @@ def test_the_demo_maps_the_team_and_says_where(tmp_path: Path) -> None:
     run = json.loads((out / "run.json").read_text())
     ev = json.loads((out / "eval.json").read_text())
     assert sorted(run["robots"]) == ["robot0", "robot1", "robot2", "robot3"]
+    assert run["config"]["filter"]["particles"] == TEAM_PARTICLES  # a team's default
+    assert "particles = 30\n" in (out / "robot_maps" / "config.toml").read_text()  # each robot alone: one robot's
     for name, robot in ev["robots"].items():
         # Every robot joins, all of its data is in the map (virtual mode), and it is
         # where the truth says (measured: 0.056-0.071 m RMSE at seed 1).

@@ -139,13 +139,17 @@ def test_config_file_is_used_and_written(room_log, tmp_path: Path):
 
 
 def test_config_command_prints_the_defaults():
+    from fleetslam import _native
     from fleetslam.config import default_config_toml
 
     out = subprocess.run([sys.executable, "-m", "fleetslam", "config"], capture_output=True, text=True, check=True).stdout
-    assert out == default_config_toml()
+    # Every default but the particles, whose default depends on the command: a copy
+    # of this file leaves each command its own.
+    assert _native.resolve_config(out, "printed") == default_config_toml()
     cfg = parse_toml(out)
     assert {"filter", "motion", "sensor", "grid", "decimation", "input"} <= set(cfg)
-    assert cfg["filter"]["particles"] == 30
+    assert "particles" not in cfg["filter"] and "# particles = 30 for one robot" in out and "60 for a team" in out
+    assert parse_toml(default_config_toml())["filter"]["particles"] == 30
 
 
 def test_eval_relations_command(mapped: Path, tmp_path: Path, capsys):

@@ -209,3 +209,29 @@ def test_a_join_by_encounter_is_checked_against_the_map(tmp_path: Path) -> None:
     check, warnings = checks["bad"]
     assert not check["agrees"] and 1.2 < check["offset_m"] < 1.8 and 0.4 < check["offset_rad"] < 0.6, check
     assert any("b: joined at an encounter" in w and "reported, not applied" in w for w in warnings), warnings
+
+
+def test_a_team_defaults_to_the_team_particle_count_and_a_team_of_one_to_one_robots(team_dir: Path, tmp_path: Path) -> None:
+    """A team's filter holds every robot's pose, so a team of two or more gets
+    TEAM_PARTICLES unless the config file or --particles says otherwise; a team of one
+    is one robot and keeps `fleetslam map`'s count, as do the maps of each robot alone."""
+    from fleetslam.config import TEAM_PARTICLES, default_config_toml, parse_toml
+
+    one_robot = parse_toml(default_config_toml())["filter"]["particles"]
+
+    def particles(out: Path) -> int:
+        return json.loads((out / "run.json").read_text())["config"]["filter"]["particles"]
+
+    assert run_cli("team", str(team_dir), "-o", str(tmp_path / "t"), "--robot-maps", "-q").returncode == 0
+    assert particles(tmp_path / "t") == TEAM_PARTICLES != one_robot
+    # Each robot mapped alone takes one robot's count, and says so beside its maps.
+    assert parse_toml((tmp_path / "t" / "robot_maps" / "config.toml").read_text())["filter"]["particles"] == one_robot
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[filter]\nparticles = 7\n")
+    assert run_cli("team", str(team_dir), "-o", str(tmp_path / "f"), "--config", str(cfg), "-q").returncode == 0
+    assert particles(tmp_path / "f") == 7
+    single = tmp_path / "single"
+    single.mkdir()
+    write_room_log(single / "only.clf", n=40, seed=1)
+    assert run_cli("team", str(single), "-o", str(tmp_path / "o"), "-q").returncode == 0
+    assert particles(tmp_path / "o") == one_robot

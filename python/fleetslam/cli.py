@@ -27,10 +27,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
 
 
+PARTICLES_HELP = "number of particles (overrides [filter] particles; default 30 for one robot, 60 for a team)"
+
+
 def _add_filter_options(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that runs the particle filter."""
     _add_run_options(p)
-    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--particles", type=int, help=PARTICLES_HELP)
     p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
 
 
@@ -127,7 +130,7 @@ def _map_like(args: argparse.Namespace, command: str) -> int:
 
 
 def _cmd_team(args: argparse.Namespace) -> int:
-    from fleetslam.config import load_config
+    from fleetslam.config import load_config, team_defaults
     from fleetslam.io.bags import is_bag
     from fleetslam.team import load_team, load_team_bag, print_summary, run_team
 
@@ -149,11 +152,13 @@ def _cmd_team(args: argparse.Namespace) -> int:
     else:
         team = load_team(args.dir, origin=args.origin)
     overrides = {"filter": {"particles": args.particles, "seed": args.seed}, "team": {"mode": args.mode}}
-    config = load_config(args.config, overrides)
+    config = load_config(args.config, overrides, team_defaults(len(team.logs)))
     if not args.quiet and len(team.logs) == 1:
         print(f"{args.dir}: a team of one robot ({team.logs[0][0]}): this is single-robot mapping", file=sys.stderr)
     live = _live_view(args, "fleetslam team")
-    result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=args.robot_maps, bag_out=args.bag_out,
+    # Each robot alone (--robot-maps) maps with one robot's defaults.
+    single = load_config(args.config, overrides) if args.robot_maps else None
+    result = run_team(team, args.output, config, progress=not args.quiet, robot_maps=single, bag_out=args.bag_out,
                       live=live)
     if live is not None:
         live.close()
@@ -177,9 +182,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from fleetslam.config import default_config_toml
+    from fleetslam.config import printed_defaults
 
-    sys.stdout.write(default_config_toml())
+    sys.stdout.write(printed_defaults())
     return 0
 
 
@@ -252,7 +257,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_node(args: argparse.Namespace) -> int:
     import math
 
-    from fleetslam.config import load_config
+    from fleetslam.config import TEAM_PARTICLES, load_config
     from fleetslam.net.node import Node, NodeOptions
     from fleetslam.net.source import ReplaySource
     from fleetslam.net.wire import check_name
@@ -272,7 +277,9 @@ def _cmd_node(args: argparse.Namespace) -> int:
         bad = bad or f"{args.source}: no such file or folder (--source)"
     if bad:
         return _error(bad)
-    config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}})
+    # A node is one of a team (its robots may be known only later, from a teammate).
+    config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}},
+                         {"filter": {"particles": TEAM_PARTICLES}})
     opts = NodeOptions(
         robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
         connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,
@@ -329,7 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin", metavar="ROBOT", help="the robot that seeds the map (default: team.toml's origin, else the first name)")
     p.add_argument("--mode", choices=("known", "join", "virtual"), help="known initial poses, joins at encounters, "
                    "or joins plus acausal virtual robots (default: [team] mode, virtual)")
-    p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png)")
+    p.add_argument("--robot-maps", action="store_true", help="also map each robot alone, for comparison (robot_maps.png), with one "
+                   "robot's particle count unless --particles or the config sets it")
     p.add_argument("--scan-topic", metavar="PATTERN", help="a team bag's LaserScan topics, {robot} for each robot's name "
                    "(default: each namespace's one LaserScan topic, /{robot}/scan)")
     p.add_argument("--odom-topic", metavar="PATTERN", help="a team bag's Odometry topics (default /{robot}/odom)")
@@ -357,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a Zenoh config (JSON5) for TLS, access control, "
                    "... (default: peer mode, multicast scouting off)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
-    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--particles", type=int, help=PARTICLES_HELP)
     p.add_argument("--seed", type=int, help="seed of the random streams (overrides [filter] seed)")
     p.add_argument("--publish-period", type=float, default=1.0, metavar="SECS", help="publish the map, poses and "
                    "encounters this often (default 1)")
@@ -381,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for the outputs (default: ./fleetslam-demo)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML config over the defaults (see `fleetslam config`)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--particles", type=int, help="number of particles (overrides [filter] particles)")
+    p.add_argument("--particles", type=int, help=PARTICLES_HELP)
     p.add_argument("--seed", type=int, help="seed of the filter's random streams (overrides [filter] seed)")
     _add_live_options(p)
     p.set_defaults(func=_cmd_demo)

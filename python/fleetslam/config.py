@@ -24,6 +24,19 @@ def default_config_toml() -> str:
     return _native.default_config_toml()
 
 
+def printed_defaults() -> str:
+    """The defaults as `fleetslam config` prints them, to edit: `[filter] particles`
+    commented out, since its default depends on the command (`TEAM_PARTICLES`) and a
+    copy that set it would set it for every command."""
+    one = parse_toml(default_config_toml())["filter"]["particles"]
+    line = f"particles = {one}\n"
+    note = (f"# particles = {one} for one robot (map, a team of one), {TEAM_PARTICLES} for a team of two or more (team, node, demo);\n"
+            "# a value here is used by every command\n# " + line)
+    text = default_config_toml()
+    assert text.count(line) == 1, "the engine's defaults name [filter] particles once"
+    return text.replace(line, note)
+
+
 def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
     """Writes a config of flat sections (numbers, booleans, strings, and lists of them) as TOML."""
 
@@ -46,14 +59,29 @@ def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+# A team's particles each hold every robot's pose, and every robot's update resamples
+# them all, so each robot keeps fewer distinct hypotheses than it would alone: ACES
+# cut into 2 robots bent at 1 seed in 14 at 30 particles, 2 at 45, none at 60
+# (docs/team.md, "Particles"). A team of one robot is one robot and keeps 30.
+TEAM_PARTICLES = 60
+
+
+def team_defaults(robots: int) -> Dict[str, Dict[str, Any]]:
+    """The team commands' own defaults (`load_config`'s `defaults`) for a team of
+    `robots` robots."""
+    return {"filter": {"particles": TEAM_PARTICLES}} if robots >= 2 else {}
+
+
 def load_config(
     path: Optional[Path] = None,
     overrides: Optional[Dict[str, Dict[str, Any]]] = None,
+    defaults: Optional[Dict[str, Dict[str, Any]]] = None,
 ) -> str:
-    """The complete config as TOML: defaults, then the file at `path`, then `overrides`
-    ({section: {field: value}}). Raises ConfigError naming the file, section and field."""
+    """The complete config as TOML: the engine's defaults, then a command's own
+    `defaults`, then the file at `path`, then `overrides` (each {section: {field:
+    value}}). Raises ConfigError naming the file, section and field."""
     source = str(path) if path is not None else "defaults"
-    user: Dict[str, Dict[str, Any]] = {}
+    user: Dict[str, Dict[str, Any]] = {section: dict(fields) for section, fields in (defaults or {}).items()}
     if path is not None:
         try:
             text = Path(path).read_text(encoding="utf-8")
@@ -63,7 +91,8 @@ def load_config(
             raise ConfigError(f"{path}: the config is not UTF-8 text") from None
         # The engine parses first, so TOML errors come with its line and column.
         _native.resolve_config(text, source)
-        user = tomllib.loads(text)
+        for section, fields in tomllib.loads(text).items():
+            user.setdefault(section, {}).update(fields)
     for section, fields in (overrides or {}).items():
         for key, v in fields.items():
             if v is not None:

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from fleetslam.config import load_config
+from fleetslam.config import load_config, team_defaults
 from fleetslam.evaluation.team import evaluate_team
 from fleetslam.simulate import simulate_team
 from fleetslam.team import load_team, run_team
@@ -47,8 +47,11 @@ def run_demo(outdir: Path, *, config_path: Optional[Path] = None, particles: Opt
     t_sim = time.perf_counter()
 
     say("2/3 mapping the team (virtual mode), then each robot alone")
-    config = load_config(config_path, {"filter": {"particles": particles, "seed": seed}})
-    result = run_team(load_team(team_dir), outdir, config, progress=progress, robot_maps=True, live=live)
+    team = load_team(team_dir)
+    overrides = {"filter": {"particles": particles, "seed": seed}}
+    config = load_config(config_path, overrides, team_defaults(len(team.logs)))
+    single = load_config(config_path, overrides)  # each robot alone: one robot's defaults
+    result = run_team(team, outdir, config, progress=progress, robot_maps=single, live=live)
     t_team = time.perf_counter()
 
     say("3/3 scoring against the ground truth")

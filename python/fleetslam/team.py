@@ -168,11 +168,13 @@ def run_team(
     config_toml: str,
     *,
     progress: bool = True,
-    robot_maps: bool = False,
+    robot_maps: Optional[str] = None,
     bag_out: Optional[Path] = None,
     live=None,
 ) -> MapResult:
     """Runs the team filter over a team dataset and writes its outputs to `outdir`;
+    with `robot_maps` (a complete config, TOML: one robot's, `load_config` without
+    the team's defaults) also maps each robot alone into `outdir/robot_maps/`;
     `live` (a fleetslam.viz.live.LiveView) gets the map, particles, paths and
     encounters every chunk."""
     from fleetslam.viz.team import plot_encounter_diagram, plot_robot_maps, plot_team_map, robot_colors
@@ -273,11 +275,13 @@ def run_team(
         write_team_mcap(bag_out, mapper, reports, grid.dense(), resolution_m, origin_xy)
         outputs.append(os.fspath(bag_out))
 
-    if robot_maps and not interrupted:
+    if robot_maps is not None and not interrupted:
         own = []
         maps_dir = outdir / "robot_maps"
+        maps_dir.mkdir(parents=True, exist_ok=True)
+        write_config(maps_dir, robot_maps)
         for name, log in logs:
-            single = _native.Mapper(log, mapper.config_toml)
+            single = _native.Mapper(log, robot_maps)
             while not single.done:
                 single.step(500)
             lo, res, org = single.map_log_odds()
