@@ -152,6 +152,22 @@ def test_config_command_prints_the_defaults():
     assert parse_toml(default_config_toml())["filter"]["particles"] == 30
 
 
+def test_the_team_defaults_lie_under_the_file_and_the_flags(tmp_path: Path):
+    from fleetslam.config import TEAM_PARTICLES, load_config, team_defaults
+
+    def particles(*args) -> int:
+        return parse_toml(load_config(*args))["filter"]["particles"]
+
+    assert particles(None, None, team_defaults()) == TEAM_PARTICLES  # a node: its team's size not known yet
+    assert particles(None, None, team_defaults(3)) == TEAM_PARTICLES
+    assert particles(None, None, team_defaults(1)) == particles() == 30  # a team of one is one robot
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[filter]\nparticles = 12\n[grid]\nresolution_m = 0.1\n")
+    assert particles(cfg, None, team_defaults(3)) == 12
+    assert particles(cfg, {"filter": {"particles": 5}}, team_defaults(3)) == 5
+    assert parse_toml(load_config(cfg, None, team_defaults(3)))["grid"]["resolution_m"] == 0.1
+
+
 def test_eval_relations_command(mapped: Path, tmp_path: Path, capsys):
     stamps, poses = read_tum(mapped / "trajectory.tum")
     rel = tmp_path / "rel.txt"

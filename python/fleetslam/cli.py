@@ -257,7 +257,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_node(args: argparse.Namespace) -> int:
     import math
 
-    from fleetslam.config import TEAM_PARTICLES, load_config
+    from fleetslam.config import load_config, team_defaults
     from fleetslam.net.node import Node, NodeOptions
     from fleetslam.net.source import ReplaySource
     from fleetslam.net.wire import check_name
@@ -277,9 +277,8 @@ def _cmd_node(args: argparse.Namespace) -> int:
         bad = bad or f"{args.source}: no such file or folder (--source)"
     if bad:
         return _error(bad)
-    # A node is one of a team (its robots may be known only later, from a teammate).
-    config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}},
-                         {"filter": {"particles": TEAM_PARTICLES}})
+    # A node is one of a team, whose robots it may learn only later, from a teammate.
+    config = load_config(args.config, {"filter": {"particles": args.particles, "seed": args.seed}}, team_defaults())
     opts = NodeOptions(
         robot=args.robot, team=args.team, data=args.data, config_toml=config, source=args.source, rate=args.rate,
         connect=args.connect or [], listen=args.listen, robots=args.robots, zenoh_config=args.zenoh_config,

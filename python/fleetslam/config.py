@@ -28,11 +28,11 @@ def printed_defaults() -> str:
     """The defaults as `fleetslam config` prints them, to edit: `[filter] particles`
     commented out, since its default depends on the command (`TEAM_PARTICLES`) and a
     copy that set it would set it for every command."""
-    one = parse_toml(default_config_toml())["filter"]["particles"]
+    text = default_config_toml()
+    one = parse_toml(text)["filter"]["particles"]
     line = f"particles = {one}\n"
     note = (f"# particles = {one} for one robot (map, a team of one), {TEAM_PARTICLES} for a team of two or more (team, node, demo);\n"
             "# a value here is used by every command\n# " + line)
-    text = default_config_toml()
     assert text.count(line) == 1, "the engine's defaults name [filter] particles once"
     return text.replace(line, note)
 
@@ -66,10 +66,10 @@ def to_toml(config: Dict[str, Dict[str, Any]]) -> str:
 TEAM_PARTICLES = 60
 
 
-def team_defaults(robots: int) -> Dict[str, Dict[str, Any]]:
+def team_defaults(robots: Optional[int] = None) -> Dict[str, Dict[str, Any]]:
     """The team commands' own defaults (`load_config`'s `defaults`) for a team of
-    `robots` robots."""
-    return {"filter": {"particles": TEAM_PARTICLES}} if robots >= 2 else {}
+    `robots` robots; None: a team whose robots are not known yet (a node's)."""
+    return {} if robots is not None and robots < 2 else {"filter": {"particles": TEAM_PARTICLES}}
 
 
 def load_config(
