@@ -166,6 +166,11 @@ def test_the_team_defaults_lie_under_the_file_and_the_flags(tmp_path: Path):
     assert particles(cfg, None, team_defaults(3)) == 12
     assert particles(cfg, {"filter": {"particles": 5}}, team_defaults(3)) == 5
     assert parse_toml(load_config(cfg, None, team_defaults(3)))["grid"]["resolution_m"] == 0.1
+    # The --particles help names both defaults (cli.py keeps them as text, to start
+    # without the engine).
+    from fleetslam.cli import PARTICLES_HELP
+
+    assert f"default {particles()} for one robot, {TEAM_PARTICLES} for a team" in PARTICLES_HELP
 
 
 def test_eval_relations_command(mapped: Path, tmp_path: Path, capsys):
