@@ -12,7 +12,7 @@ Cases (the names are stable, scripts and JSON files refer to them):
 | case | what |
 |---|---|
 | intel-30, intel-100, intel-500 | `fleetslam map intel.clf.gz --particles N` (the SLAM benchmark's relation error too) |
-| team4-1h-100, team4-1h-500 | `fleetslam team` on a simulated 4-robot team of 3600 s (`fleetslam simulate --robots 4 --duration 3600 --seed 1`, simulated once into OUTDIR/data/) |
+| team4-1h-100, team4-1h-500 | `fleetslam team` on a simulated 4-robot team of 3600 s (`fleetslam simulate --robots 4 --duration 3600 --seed 1`, or `--sim-seed S`; simulated once into OUTDIR/data/) |
 | paper-team4-1h-500 | the paper's own workload: a 4-robot team of 3600 s whose robots go at most 0.20 m/s (the paper's top speed; `[robot] max_speed_mps = 0.2`, simulated once), mapped with `configs/paper.toml` (0.10 m cells, end points only, as the paper) and 500 particles; `--config` does not apply to it |
 | frontend | the front end alone on Intel: `fleetslam lodo intel.clf.gz` (ms per scan) |
 | fr-clinic-30 | `fleetslam map fr-clinic.clf.gz` at the defaults: the building-scale log (80 min, 400 × 250 m), with its relation error |
@@ -185,15 +185,15 @@ def truncate_log(src: Path, dst: Path, secs: float) -> Path:
     return dst
 
 
-def simulate_team(folder: Path, secs: float, max_speed_mps: Optional[float] = None) -> Path:
-    """The simulated team (`fleetslam simulate`), once: an existing folder is reused.
+def simulate_team(folder: Path, secs: float, max_speed_mps: Optional[float] = None, sim_seed: int = TEAM_SEED) -> Path:
+    """The simulated team (`fleetslam simulate --seed sim_seed`), once: an existing folder is reused.
     `max_speed_mps` sets the robots' top speed (`[robot] max_speed_mps`)."""
     if (folder / "team.toml").exists():
         return folder
     tmp = folder.with_name(folder.name + ".part")
     shutil.rmtree(tmp, ignore_errors=True)
     cmd = [sys.executable, "-m", "fleetslam", "simulate", "-o", str(tmp), "--robots", str(TEAM_ROBOTS),
-           "--duration", f"{secs:g}", "--seed", str(TEAM_SEED), "-q"]
+           "--duration", f"{secs:g}", "--seed", str(sim_seed), "-q"]
     if max_speed_mps is not None:
         folder.parent.mkdir(parents=True, exist_ok=True)
         sim_config = folder.with_name(folder.name + ".sim.toml")
@@ -205,8 +205,8 @@ def simulate_team(folder: Path, secs: float, max_speed_mps: Optional[float] = No
     return folder
 
 
-def case_input(case: Case, data_dir: Path, quick: bool) -> Tuple[Optional[Path], Optional[str]]:
-    """The input a case maps, or (None, why it is skipped)."""
+def case_input(case: Case, data_dir: Path, quick: bool, sim_seed: int = TEAM_SEED) -> Tuple[Optional[Path], Optional[str]]:
+    """The input a case maps, or (None, why it is skipped); a team case's team is simulated with `sim_seed`."""
     if case.data in LOG_DATA:
         log = DATASETS / f"{case.data}.clf.gz"
         if not log.exists():
@@ -214,9 +214,9 @@ def case_input(case: Case, data_dir: Path, quick: bool) -> Tuple[Optional[Path],
         return (truncate_log(log, data_dir / f"{case.data}-first{QUICK_LOG_SECS:g}s.clf", QUICK_LOG_SECS) if quick else log), None
     secs = QUICK_TEAM_SECS if quick else TEAM_SECS
     if case.data == "paper-team4-1h":
-        folder = data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{TEAM_SEED}-{PAPER_MAX_SPEED_MPS:g}mps"
-        return simulate_team(folder, secs, PAPER_MAX_SPEED_MPS), None
-    return simulate_team(data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{TEAM_SEED}", secs), None
+        folder = data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{sim_seed}-{PAPER_MAX_SPEED_MPS:g}mps"
+        return simulate_team(folder, secs, PAPER_MAX_SPEED_MPS, sim_seed), None
+    return simulate_team(data_dir / f"team{TEAM_ROBOTS}-{secs:g}s-seed{sim_seed}", secs, sim_seed=sim_seed), None
 
 
 # --- running ---------------------------------------------------------------------
@@ -288,12 +288,13 @@ def tail(path: Path, lines: int = 8) -> str:
 
 
 def run_case(case: Case, outdir: Path, data_dir: Path, quick: bool, timeout_secs: float,
-             particles: Optional[int], seed: Optional[int], config: Optional[Path] = None) -> Dict[str, Any]:
+             particles: Optional[int], seed: Optional[int], config: Optional[Path] = None,
+             sim_seed: int = TEAM_SEED) -> Dict[str, Any]:
     n = particles if particles is not None else case.particles
     result: Dict[str, Any] = {"name": case.name, "what": case.what, "command": case.command, "quick": quick,
                               "particles": n if case.command != "lodo" else 1, "status": "ok", "reason": None,
                               "metrics": {k: None for k in METRIC_KEYS}}
-    data, why = case_input(case, data_dir, quick)
+    data, why = case_input(case, data_dir, quick, sim_seed)
     if data is None:
         result.update(status="skipped", reason=why)
         return result
@@ -490,6 +491,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help=f"shrink every case: the first {QUICK_LOG_SECS:g} s of Intel, a {QUICK_TEAM_SECS:g} s team")
     p.add_argument("--particles", type=int, metavar="N", help="override every case's particle count (smoke tests)")
     p.add_argument("--seed", type=int, help="the filter's seed (default: the config's)")
+    p.add_argument("--sim-seed", type=int, default=TEAM_SEED, metavar="SEED",
+                   help=f"the seed the team cases' team is simulated with (fleetslam simulate --seed; default {TEAM_SEED})")
     p.add_argument("--config", type=Path, metavar="FILE",
                    help="a config file for every map and team case (as fleetslam's --config), e.g. configs/end-points.toml")
     p.add_argument("--timeout", type=float, default=7200.0, metavar="SECS", help="per case (default 7200)")
@@ -515,7 +518,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"{case.name}: {case.what}{' (quick)' if args.quick else ''} ...", file=sys.stderr, flush=True)
         r = run_repeated(case, args.repeat, outdir=outdir, data_dir=outdir / "data", quick=args.quick,
                          timeout_secs=args.timeout, particles=args.particles, seed=args.seed,
-                         config=args.config.resolve() if args.config else None)
+                         config=args.config.resolve() if args.config else None, sim_seed=args.sim_seed)
         print(f"{case.name}: {r['status']}" + (f", {r['metrics']['wall_secs']:.1f} s" if r["metrics"]["wall_secs"] else "")
               + (f" ({r['reason']})" if r["reason"] and r["status"] == "skipped" else ""), file=sys.stderr, flush=True)
         results.append(r)
@@ -528,6 +531,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "quick": args.quick,
         "particles_override": args.particles,
         "seed": args.seed,
+        "sim_seed": args.sim_seed,
         "config": os.fspath(args.config) if args.config else None,
         "timeout_secs": args.timeout,
         "repeat": args.repeat,

@@ -106,18 +106,22 @@ def test_table_has_a_row_per_case(quick_run):
 
 def test_the_paper_case_simulates_slow_robots_and_maps_with_the_papers_config(tmp_path):
     # The suite's --config goes to the other cases; the paper case keeps its own.
+    # --sim-seed picks the simulated team (the hours are seeds 1, 11 and 23).
     other = tmp_path / "other.toml"
     other.write_text("[grid]\nresolution_m = 0.05\n")
     r = run_script("suite.py", "--quick", "--cases", "paper-team4-1h-500", "--particles", "5", "--config", str(other),
-                   "-o", str(tmp_path / "out"), "--json", str(tmp_path / "p.json"))
+                   "--sim-seed", "11", "-o", str(tmp_path / "out"), "--json", str(tmp_path / "p.json"))
     assert r.returncode == 0, r.stdout + r.stderr
-    case = json.loads((tmp_path / "p.json").read_text())["cases"][0]
+    doc = json.loads((tmp_path / "p.json").read_text())
+    case = doc["cases"][0]
+    assert doc["sim_seed"] == 11
     assert case["status"] == "ok" and case["particles"] == 5
     assert case["argv"][case["argv"].index("--config") + 1] == str(suite.REPO / "configs" / "paper.toml")
     run = json.loads((tmp_path / "out" / "paper-team4-1h-500" / "run.json").read_text())
     assert run["config"]["grid"]["resolution_m"] == 0.1 and run["config"]["grid"]["particle_free_m"] == 0.0
     sim = tomllib.loads(Path(case["input"], "sim.toml").read_text())
     assert sim["robot"]["max_speed_mps"] == suite.PAPER_MAX_SPEED_MPS == 0.2
+    assert sim["sim"]["seed"] == 11 and "seed11" in Path(case["input"]).name
     assert case["metrics"]["data_secs"] == pytest.approx(suite.QUICK_TEAM_SECS, abs=1.0)
 
 

@@ -13,6 +13,12 @@
 //! with reference counting, minus its manual bookkeeping, and one level up: with one
 //! pointer per tile, a resampling on fr-clinic's 400 × 250 m copied and dropped
 //! 156,000 slots per particle, 30% of the filter's time.
+//!
+//! A write that leaves a cell as it is, a cell already held at the clamp, is not a
+//! write: the map update reads a shared tile first and un-shares it only for a cell
+//! that changes. Space seen again and again (free space crossed by every scan, walls
+//! hit by every scan) then stays shared between the particles, which on the one-hour
+//! team halves the tiles they hold (docs/benchmarks.md).
 
 use crate::geometry::floor_i32;
 use std::collections::HashSet;
@@ -356,11 +362,20 @@ impl TiledGrid {
         let mut current: Option<((i32, i32), &mut Tile)> = None;
         for &cell in cells {
             let t = (cell.0 >> TILE_BITS, cell.1 >> TILE_BITS);
+            let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
             if current.as_ref().map(|(at, _)| *at) != Some(t) {
+                // A cell that the add leaves as it is (held at the clamp) is not
+                // written, so its tile is not un-shared for it.
+                current = None;
+                if let Some(tile) = self.tile_at(t.0, t.1) {
+                    let old = tile.cells[(row << TILE_BITS) + col];
+                    if added(old, delta, clamp) == old {
+                        continue;
+                    }
+                }
                 current = self.tile_mut(t.0, t.1).map(|tile| (t, tile));
             }
             let Some((_, tile)) = current.as_mut() else { continue };
-            let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
             let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
             tile.set(col, row, v, occupied_above);
         }
@@ -569,10 +584,8 @@ impl GridBand<'_> {
                 *y += sy;
             }
         };
-        // The chunk being walked, un-shared once for all its tiles along the line.
         let (x0, y0, w, h, rows) = (self.x0, self.y0, self.w, self.h, self.rows.clone());
         let chunks = &mut *self.chunks;
-        let mut chunk: Option<(usize, &mut Chunk)> = None;
         loop {
             let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
             let (cx, cy) = ((tx >> CHUNK_BITS) - x0, (ty >> CHUNK_BITS) - y0);
@@ -588,12 +601,34 @@ impl GridBand<'_> {
                 continue;
             }
             let index = ((cy - rows.start) * w + cx) as usize;
-            if chunk.as_ref().map(|c| c.0) != Some(index) {
-                chunk = Some((index, Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())))));
+            let in_tile = |x: i32, y: i32| (x >> TILE_BITS, y >> TILE_BITS) == (tx, ty);
+            // 1. Read the tile first: a cell that the add leaves as it is (one held at
+            //    the clamp) needs no write, so a tile whose cells along the line all
+            //    stay is not un-shared from the grids that share it.
+            if let Some(tile) = chunks[index].as_deref().and_then(|c| c.tiles[tile_in_chunk(tx, ty)].as_deref()) {
+                let mut left_tile = false;
+                loop {
+                    let last = (x, y) == to;
+                    let old = tile.cells[(((y & TILE_MASK) as usize) << TILE_BITS) + (x & TILE_MASK) as usize];
+                    if added(old, if last { end } else { free }, clamp) != old {
+                        break;
+                    }
+                    if last {
+                        return;
+                    }
+                    step(&mut x, &mut y, &mut err);
+                    if !in_tile(x, y) {
+                        left_tile = true;
+                        break;
+                    }
+                }
+                if left_tile {
+                    continue;
+                }
             }
-            let Some((_, walked)) = chunk.as_mut() else { return };
-            let tile = walked.tile_mut(tx, ty);
-            // Walk while the line stays in this tile.
+            // 2. Write the rest of the line in this tile, its chunk and it un-shared.
+            let chunk = Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())));
+            let tile = chunk.tile_mut(tx, ty);
             loop {
                 let last = (x, y) == to;
                 let (col, row) = ((x & TILE_MASK) as usize, (y & TILE_MASK) as usize);
@@ -603,7 +638,7 @@ impl GridBand<'_> {
                     return;
                 }
                 step(&mut x, &mut y, &mut err);
-                if (x >> TILE_BITS, y >> TILE_BITS) != (tx, ty) {
+                if !in_tile(x, y) {
                     break;
                 }
             }
@@ -781,6 +816,35 @@ mod tests {
                 assert_eq!(a.state((x, y)), b.state((x, y)), "cell ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn a_write_that_leaves_every_cell_as_it_is_leaves_the_tile_shared() {
+        let mut a = TiledGrid::new(0.05);
+        a.ensure_covers((0, 0), (60, 0));
+        // Cells 0..40 held at the clamp of free, cell 40 at the clamp of occupied.
+        for _ in 0..20 {
+            a.add_beam((0, 0), (40, 0), -0.4, 0.85, 5.0);
+        }
+        let copy = a.clone();
+        a.add_beam((0, 0), (40, 0), -0.4, 0.85, 5.0);
+        a.add_points([(40, 0)], 0.85, 5.0);
+        a.add_points([(3, 0)], -0.4, 5.0);
+        for x in [0, 20, 40] {
+            assert!(a.shares_tile_with(&copy, (x, 0)), "tile of cell {x} un-shared by writes that change nothing");
+        }
+        // A beam one cell longer changes cell 40 (and 41): only their tile is copied.
+        let mut by_cell = a.clone();
+        a.add_beam((0, 0), (41, 0), -0.4, 0.85, 5.0);
+        crate::models::mapping::trace((0, 0), (41, 0), |c| by_cell.add(c, -0.4, 5.0));
+        by_cell.add((41, 0), 0.85, 5.0);
+        assert!(a.shares_tile_with(&copy, (0, 0)) && a.shares_tile_with(&copy, (20, 0)));
+        assert!(!a.shares_tile_with(&copy, (40, 0)));
+        for x in 0..60 {
+            assert_eq!(a.get((x, 0)), by_cell.get((x, 0)), "cell {x}");
+            assert_eq!(a.state((x, 0)), by_cell.state((x, 0)), "cell {x}");
+        }
+        assert_eq!(copy.get((40, 0)), 5.0, "the copy keeps its cells");
     }
 
     #[test]
