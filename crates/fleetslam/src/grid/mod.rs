@@ -17,8 +17,8 @@
 //! A write that leaves a cell as it is, a cell already held at the clamp, is not a
 //! write: the map update reads a shared tile first and un-shares it only for a cell
 //! that changes. Space seen again and again (free space crossed by every scan, walls
-//! hit by every scan) then stays shared between the particles, which on the one-hour
-//! team halves the tiles they hold (docs/benchmarks.md).
+//! hit by every scan) then stays shared between the particles: on the simulated
+//! teams they hold 30-50% fewer tiles (docs/benchmarks.md).
 
 use crate::geometry::floor_i32;
 use std::collections::HashSet;
