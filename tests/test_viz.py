@@ -143,3 +143,45 @@ def test_a_map_read_a_band_at_a_time_is_drawn_as_the_whole_map(tmp_path):
     banded = plot_map(tmp_path / "banded.png", bands, 0.05, (1.0, -2.0), paths=path, title="t")
     assert banded.read_bytes() == whole.read_bytes()
     assert 0 < max(asked) <= BAND_ROWS, "the rows are read a band at a time, never whole"
+
+
+@pytest.mark.parametrize(
+    "shape, extent", [((37, 53), (-1.3, 4.0, 0.2, 3.9)), ((200, 120), (0.013, 6.1, -10.07, 0.03)), ((50, 31), (0.013, 6.1, -10.07, 0.03))]
+)
+def test_cells_are_drawn_as_matplotlib_draws_them_nearest(shape, extent):
+    # CellImage puts the cells' pixels on the canvas itself; it must be the picture
+    # that imshow with nearest-neighbour interpolation gives, pixel for pixel,
+    # including where the image runs past the axes. (The extents keep pixel centres
+    # off cell borders, where the two may round a tie apart.)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from fleetslam.viz.maps import CellImage
+
+    rng = np.random.default_rng(1)
+    rgba = rng.integers(0, 256, shape + (4,), dtype=np.uint8)
+    rgba[:, :, 3] = 255
+
+    def picture(draw):
+        fig = Figure(figsize=(4.1, 3.3), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot(1, 1, 1)
+        draw(ax)
+        ax.set_xlim(extent[0] + 0.4, extent[1] + 0.7)  # cut on the left, short on the right
+        ax.set_ylim(extent[2] - 0.3, extent[3] - 0.5)
+        ax.set_aspect("equal", adjustable="box")
+        fig.canvas.draw()
+        return np.asarray(fig.canvas.buffer_rgba()).copy()
+
+    ours = picture(lambda ax: ax.add_artist(CellImage(rgba, extent)))
+    theirs = picture(lambda ax: ax.imshow(rgba, origin="lower", extent=extent, interpolation="nearest", zorder=0))
+    assert (ours != 255).any()
+    assert np.array_equal(ours, theirs)
+
+
+def test_map_rgba_is_map_rgb_in_bytes():
+    from fleetslam.viz.maps import map_rgba, rgba_bytes
+
+    prob = np.random.default_rng(2).uniform(-0.1, 1.1, (31, 17)).astype(np.float32)
+    prob[::3, ::2] = np.nan
+    assert np.array_equal(map_rgba(prob), rgba_bytes(map_rgb(prob)))

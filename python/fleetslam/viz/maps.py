@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.font_manager import FontProperties
@@ -49,6 +50,16 @@ def map_rgb(prob: np.ndarray) -> np.ndarray:
     unknown = np.isnan(prob)
     rgb[unknown] = UNKNOWN_RGB
     return rgb
+
+
+def map_rgba(prob: np.ndarray) -> np.ndarray:
+    """:func:`map_rgb` as opaque 8-bit RGBA (``rgba_bytes(map_rgb(prob))``), made
+    without the float RGB image: each cell one little-endian 32-bit number."""
+    prob = np.asarray(prob, dtype=np.float32)
+    grey = (np.nan_to_num(_grey(prob), copy=False) * np.float32(255.0) + np.float32(0.5)).astype("<u4")
+    unknown = np.frombuffer(rgba_bytes(np.asarray([[UNKNOWN_RGB]], np.float32)).tobytes(), "<u4")[0]
+    packed = np.where(np.isnan(prob), unknown, grey * np.uint32(0x010101) + np.uint32(0xFF000000)).astype("<u4", copy=False)
+    return packed.view(np.uint8).reshape(prob.shape + (4,))
 
 
 def _grey(prob: np.ndarray) -> np.ndarray:
@@ -191,7 +202,7 @@ def draw_grid(
     grid = as_bands(prob)
     height, width = grid.shape
     ax.set_facecolor(UNKNOWN_RGB)
-    # Only the cells in view go to imshow.
+    # Only the cells in view are drawn.
     ix0 = max(0, int(math.floor((x_lo - origin_x) / resolution_m)))
     ix1 = min(width, int(math.ceil((x_hi - origin_x) / resolution_m)))
     iy0 = max(0, int(math.floor((y_lo - origin_y) / resolution_m)))
@@ -200,34 +211,80 @@ def draw_grid(
         return
     # A map of more cells across than the picture has pixels (a building's floor) is
     # cut to blocks of no more than one a pixel first: the full grid would take
-    # gigabytes in the float RGB image and matplotlib's resampling, for no more detail.
+    # gigabytes in the float RGB image, for no more detail.
     step = max(1, math.ceil((ix1 - ix0) / max(pixels_across, 1.0)))
     if step > 1:
         ix1 = ix0 + -(-(ix1 - ix0) // step) * step
         iy1 = iy0 + -(-(iy1 - iy0) // step) * step
-    if rgb is None:
-        image = map_rgb(grid.rows(iy0, iy1)[:, ix0:ix1]) if step == 1 else block_mean_rgb(grid, step, (ix0, ix1, iy0, iy1))
+    if rgb is None and step == 1:
+        rgba = map_rgba(grid.rows(iy0, iy1)[:, ix0:ix1])
+    elif rgb is None:
+        rgba = rgba_bytes(block_mean_rgb(grid, step, (ix0, ix1, iy0, iy1)))
     else:
-        image = block_mean(rgb[iy0:iy1, ix0:ix1], step)
-    # As 8-bit RGBA, matplotlib resamples the image in half the memory it takes for
-    # a float RGB one (about 80 MB instead of 150 MB for Intel's map).
-    rgba = np.full(image.shape[:2] + (4,), 255, np.uint8)
-    rgba[:, :, :3] = np.clip(image, 0.0, 1.0, dtype=np.float32) * np.float32(255.0) + np.float32(0.5)
-    image = rgba
-    ax.imshow(
-        image,
-        origin="lower",
-        extent=(
-            origin_x + ix0 * resolution_m,
-            origin_x + ix1 * resolution_m,
-            origin_y + iy0 * resolution_m,
-            origin_y + iy1 * resolution_m,
-        ),
-        # Nearest keeps walls crisp; when cells are smaller than pixels,
-        # antialiasing keeps thin walls from vanishing.
-        interpolation="nearest" if image.shape[1] <= pixels_across else "antialiased",
-        zorder=0,
+        rgba = rgba_bytes(block_mean(rgb[iy0:iy1, ix0:ix1], step))
+    ax.add_artist(
+        CellImage(
+            rgba,
+            (
+                origin_x + ix0 * resolution_m,
+                origin_x + ix1 * resolution_m,
+                origin_y + iy0 * resolution_m,
+                origin_y + iy1 * resolution_m,
+            ),
+        )
     )
+
+
+def rgba_bytes(rgb: np.ndarray) -> np.ndarray:
+    """An ``(H, W, 3)`` float image in [0, 1] as opaque 8-bit RGBA."""
+    rgba = np.full(rgb.shape[:2] + (4,), 255, np.uint8)
+    rgba[:, :, :3] = np.clip(rgb, 0.0, 1.0, dtype=np.float32) * np.float32(255.0) + np.float32(0.5)
+    return rgba
+
+
+class CellImage(Artist):
+    """A grid's cells as pixels: each pixel of the axes takes the colour of the cell
+    (or block of cells) under its centre, and goes to the renderer as it is.
+
+    ``imshow`` would do the same through matplotlib's resampler, which turns the
+    image into float RGBA at the picture's size and back: for Intel's map that was a
+    quarter of the picture's time. Cells never come smaller than pixels here
+    (``draw_grid`` cuts a larger map to blocks first), so the nearest cell is all
+    the filter a pixel needs.
+    """
+
+    zorder = 0
+
+    def __init__(self, rgba: np.ndarray, extent: Tuple[float, float, float, float]):
+        super().__init__()
+        self.set_in_layout(False)
+        self.rgba = np.ascontiguousarray(rgba, dtype=np.uint8)  # (rows, cols, 4), row 0 at the bottom (y up)
+        self.extent = extent  # (x_lo, x_hi, y_lo, y_hi) in data units
+
+    def draw(self, renderer) -> None:
+        if not self.get_visible() or self.axes is None:
+            return
+        x_lo, x_hi, y_lo, y_hi = self.extent
+        (px_lo, py_lo), (px_hi, py_hi) = self.axes.transData.transform([(x_lo, y_lo), (x_hi, y_hi)])
+        clip = self.axes.bbox
+        # The whole pixels inside both the image and the axes.
+        ix0, ix1 = math.ceil(max(px_lo, clip.x0) - 0.5), math.floor(min(px_hi, clip.x1) + 0.5)
+        iy0, iy1 = math.ceil(max(py_lo, clip.y0) - 0.5), math.floor(min(py_hi, clip.y1) + 0.5)
+        if ix1 <= ix0 or iy1 <= iy0 or px_hi <= px_lo or py_hi <= py_lo:
+            return
+        rows, cols = self.rgba.shape[:2]
+        # The cell under each pixel's centre (Agg takes the rows bottom up, as they are).
+        col = ((np.arange(ix0, ix1) + 0.5 - px_lo) * (cols / (px_hi - px_lo))).astype(np.intp)
+        row = ((np.arange(iy0, iy1) + 0.5 - py_lo) * (rows / (py_hi - py_lo))).astype(np.intp)
+        # A pixel as one 32-bit number: a gather of numbers, not of 4-byte rows.
+        packed = self.rgba.view(np.uint32).reshape(rows, cols)
+        picked = np.take(packed[np.clip(row, 0, rows - 1)], np.clip(col, 0, cols - 1), axis=1)
+        pixels = np.ascontiguousarray(picked).view(np.uint8).reshape(picked.shape + (4,))
+        gc = renderer.new_gc()
+        gc.set_clip_rectangle(clip)
+        renderer.draw_image(gc, ix0, iy0, pixels)
+        gc.restore()
+        self.stale = False
 
 
 def _blocks(a: np.ndarray, step: int, fill) -> np.ndarray:
@@ -321,14 +378,30 @@ def save_figure(fig: Figure, png_path: PathLike, dpi: int, laid_out: bool = Fals
     free the figure."""
     if not laid_out:
         fig.tight_layout()  # it draws the figure once to measure it
-    # tight_layout leaves a placeholder layout engine behind, for which savefig draws
-    # the whole figure once more before drawing it for the file.
+    # tight_layout leaves a placeholder layout engine behind, for which a draw would
+    # lay the figure out once more.
     fig.set_layout_engine(None)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_path, dpi=dpi)
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    write_png(png_path, np.asarray(fig.canvas.buffer_rgba()), dpi)
     fig.clear()
     return png_path
+
+
+PNG_COMPRESS_LEVEL = 3  # zlib's; against matplotlib's 6, Intel's map.png in 2/3 the time, 13% larger
+
+
+def write_png(png_path: Path, rgba: np.ndarray, dpi: int) -> None:
+    """An ``(H, W, 4)`` uint8 picture as a PNG: RGB when it is opaque (a quarter
+    fewer bytes to compress than matplotlib's RGBA, the same picture)."""
+    from PIL import Image  # matplotlib's own PNG writer
+
+    image = Image.frombuffer("RGBA", (rgba.shape[1], rgba.shape[0]), np.ascontiguousarray(rgba), "raw", "RGBA", 0, 1)
+    if bool((rgba[:, :, 3] == 255).all()):
+        image = image.convert("RGB")
+    image.save(png_path, format="png", dpi=(dpi, dpi), compress_level=PNG_COMPRESS_LEVEL)
 
 
 def _scale_bar(ax, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> None:
