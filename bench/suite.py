@@ -43,8 +43,9 @@ With --repeat N every case runs N times in a row (the outputs in OUTDIR/<case>/ 
 then the last run's). The table shows the median run, the run whose real-time
 factor is the median (the lower middle one for an even N; wall time where a case
 has no real-time factor), and a second table the spread: the median run's wall
-time, real-time factor and mean update time, each with the lowest and highest of the
-N runs.
+time, real-time factor, mean update time and time writing the outputs (`run.json`'s
+`write_secs`: everything after the filter and loop closing), each with the lowest and
+highest of the N runs.
 The JSON holds the median run's metrics as the case's, and every run's under
 `repeats`. On a shared or virtual machine one run's timing can be well off the
 others' (this project's 2-core VM: 38-46 s for the same mapping); compare medians.
@@ -130,6 +131,7 @@ METRICS: List[Tuple[str, str, str, str]] = [
     ("wall_secs", "wall time", "s", "lower"),
     ("cpu_secs", "CPU time", "s", "lower"),
     ("mapping_secs", "mapping phase", "s", "lower"),
+    ("write_secs", "writing the outputs", "s", "lower"),
     ("data_secs", "data duration", "s", "same"),
     ("real_time_factor", "real-time factor", "x", "higher"),
     ("scans_read", "scans read", "", "same"),
@@ -153,7 +155,8 @@ METRICS: List[Tuple[str, str, str, str]] = [
 ]
 METRIC_KEYS = [m[0] for m in METRICS]
 #: The metrics whose spread over repeated runs the second table gives.
-SPREAD_KEYS = [("wall_secs", "wall (s)", 1), ("real_time_factor", "real time ×", 1), ("update_ms_mean", "update ms mean", 2)]
+SPREAD_KEYS = [("wall_secs", "wall (s)", 1), ("real_time_factor", "real time ×", 1), ("update_ms_mean", "update ms mean", 2),
+               ("write_secs", "writing (s)", 2)]
 
 
 # --- data ------------------------------------------------------------------------
@@ -379,6 +382,7 @@ def metrics_of_run(run: Dict[str, Any]) -> Dict[str, Any]:
     counts = counts or {}
     out: Dict[str, Any] = {
         "mapping_secs": t.get("mapping_secs"),
+        "write_secs": t.get("write_secs"),
         "data_secs": t.get("data_secs"),
         "real_time_factor": t.get("real_time_factor"),
         "scans_read": counts.get("scans_read"),
@@ -416,7 +420,7 @@ def mib(v: Optional[float]) -> str:
     return "-" if v is None else f"{v / 2**20:.0f}" if v >= 10 * 2**20 else f"{v / 2**20:.1f}"
 
 
-TABLE_HEADER = ("| case | status | particles | wall (s) | CPU (s) | data (s) | real time × | scans read / used "
+TABLE_HEADER = ("| case | status | particles | wall (s) | CPU (s) | writing (s) | data (s) | real time × | scans read / used "
                 "| update ms mean / p99 | peak RSS (MiB) | live tiles | grid (MiB) | tiles shared | of full copies "
                 "| relation error (m) | front end ms/scan mean / max |")
 
@@ -425,11 +429,11 @@ def table_row(r: Dict[str, Any]) -> str:
     m = r["metrics"]
     status = r["status"]
     if status == "skipped":
-        return f"| {r['name']} | skipped | " + " | ".join(["-"] * 14) + " |"
+        return f"| {r['name']} | skipped | " + " | ".join(["-"] * 15) + " |"
     pct = (lambda v: "-" if v is None else f"{100 * v:.0f}%")
     return (
         f"| {r['name']} | {status} | {r['particles']} | {fmt(m['wall_secs'])} | {fmt(m['cpu_secs'])} "
-        f"| {fmt(m['data_secs'], 0)} | {fmt(m['real_time_factor'])} | {fmt(m['scans_read'])} / {fmt(m['scans_used'])} "
+        f"| {fmt(m['write_secs'], 2)} | {fmt(m['data_secs'], 0)} | {fmt(m['real_time_factor'])} | {fmt(m['scans_read'])} / {fmt(m['scans_used'])} "
         f"| {fmt(m['update_ms_mean'], 2)} / {fmt(m['update_ms_p99'], 2)} | {mib(m['peak_rss_bytes'])} "
         f"| {fmt(m['grid_live_tiles'])} | {mib(m['grid_bytes'])} | {pct(m['grid_shared_share'])} "
         f"| {fmt(m['grid_full_copy_fraction'], 3)} | {fmt(m['relation_error_m'], 3)} "

@@ -64,7 +64,7 @@ def test_json_has_every_field(quick_run):
     team = cases[TEAM_CASE]
     assert team["status"] == "ok" and team["particles"] == 5
     m = team["metrics"]
-    for key in ("wall_secs", "cpu_secs", "mapping_secs", "data_secs", "real_time_factor", "scans_read", "scans_used",
+    for key in ("wall_secs", "cpu_secs", "mapping_secs", "write_secs", "data_secs", "real_time_factor", "scans_read", "scans_used",
                 "update_ms_mean", "update_ms_p99", "update_ms_max", "backlog_max", "peak_rss_bytes", "grid_live_tiles",
                 "grid_tile_refs", "grid_bytes", "grid_shared_share", "grid_full_copy_fraction"):
         assert m[key] is not None, key
