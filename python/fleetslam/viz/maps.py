@@ -246,11 +246,13 @@ class CellImage(Artist):
     """A grid's cells as pixels: each pixel of the axes takes the colour of the cell
     (or block of cells) under its centre, and goes to the renderer as it is.
 
-    ``imshow`` would do the same through matplotlib's resampler, which turns the
-    image into float RGBA at the picture's size and back: for Intel's map that was a
-    quarter of the picture's time. Cells never come smaller than pixels here
-    (``draw_grid`` cuts a larger map to blocks first), so the nearest cell is all
-    the filter a pixel needs.
+    It is the picture of ``imshow(..., interpolation="nearest")``, pixel for pixel
+    (``test_viz.py``), without matplotlib's resampler, which turns the image into
+    float RGBA at the picture's size and back: for Intel's map that was a quarter of
+    the picture's time. ``draw_grid`` cuts a map wider than its ``pixels_across`` to
+    blocks first, so a cell or block is no smaller than a pixel, or a little smaller
+    where a caller passes more pixels than the axes have (the team figures pass
+    the figure's width).
     """
 
     zorder = 0
@@ -390,7 +392,8 @@ def save_figure(fig: Figure, png_path: PathLike, dpi: int, laid_out: bool = Fals
     return png_path
 
 
-PNG_COMPRESS_LEVEL = 3  # zlib's; against matplotlib's 6, Intel's map.png in 2/3 the time, 13% larger
+#: zlib's level; matplotlib writes 6. Intel's map.png encodes in 0.045 s instead of 0.072, 14% larger.
+PNG_COMPRESS_LEVEL = 3
 
 
 def write_png(png_path: Path, rgba: np.ndarray, dpi: int) -> None:
