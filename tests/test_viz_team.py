@@ -136,3 +136,33 @@ def test_map_vs_truth(tmp_path):
     assert _pixels_of(png, ESTIMATE_WALL_COLOR) > 200
     assert _pixels_of(png, (TRUE_WALL_GREY,) * 3, 0.05) > 3 * _pixels_of(png, ESTIMATE_WALL_COLOR)
     assert _pixels_of(png, ROBOT_COLORS[0]) > 30
+
+
+def test_robot_maps_wider_than_their_panels_keep_every_wall(tmp_path):
+    import matplotlib.image
+
+    from fleetslam.viz.maps import UNKNOWN_RGB
+
+    # Three panels of 300 m × 40 m at 0.05 m, several cells a pixel; the first is
+    # crossed by a one-cell wall every 37 cells, and each wall must show as a dark
+    # column. (Blocks sized for a share of the figure's width, margins included, come
+    # out smaller than the panel's pixels, and the nearest block then skips walls.)
+    prob = np.full((800, 6000), 0.05, dtype=np.float32)
+    walls = np.arange(18, 6000, 37)
+    walled = prob.copy()
+    walled[:, walls] = 0.95
+    xy = np.array([[1.0, 3.0], [299.0, 3.0]])
+    maps = [("robot0", walled, 0.05, (0.0, 0.0), xy)] + [(f"robot{k}", prob, 0.05, (0.0, 0.0), xy) for k in (1, 2)]
+    png = plot_robot_maps(tmp_path / "wide.png", maps, dpi=100)
+    grey = matplotlib.image.imread(png)[..., :3].mean(axis=2)
+    # A row through the upper part of the maps, clear of the paths and the scale bars;
+    # of it, the first panel's map: from the end of its left unknown margin to the
+    # start of its right one.
+    rows = np.flatnonzero((grey < 0.2).sum(axis=1) > 100)
+    row = grey[rows[len(rows) // 4]]
+    unknown = np.abs(row - np.mean(UNKNOWN_RGB)) < 0.02
+    starts = np.flatnonzero(unknown[1:] & ~unknown[:-1]) + 1
+    ends = np.flatnonzero(~unknown[1:] & unknown[:-1]) + 1
+    dark = row[ends[0] : starts[1]] < 0.2
+    runs = np.count_nonzero(dark[1:] & ~dark[:-1]) + int(dark[0])
+    assert runs == len(walls), f"{runs} dark columns for {len(walls)} walls"

@@ -249,10 +249,9 @@ class CellImage(Artist):
     It is the picture of ``imshow(..., interpolation="nearest")``, pixel for pixel
     (``test_viz.py``), without matplotlib's resampler, which turns the image into
     float RGBA at the picture's size and back: for Intel's map that was a quarter of
-    the picture's time. ``draw_grid`` cuts a map wider than its ``pixels_across`` to
-    blocks first, so a cell or block is no smaller than a pixel, or a little smaller
-    where a caller passes more pixels than the axes have (the team figures pass
-    the figure's width).
+    the picture's time. ``draw_grid`` cuts a map wider than its ``pixels_across``
+    (the laid-out axes' width) to blocks first, so a cell or block is no smaller than
+    a pixel and the nearest one is all the filter a pixel needs.
     """
 
     zorder = 0

@@ -122,7 +122,6 @@ def plot_map_vs_truth(
     box = view_box(view_prob, resolution_m, origin_xy, path_arrays)
 
     fig, ax = map_figure(box, title, dpi)
-    draw_grid(ax, view_prob, resolution_m, origin_xy, box, pixels_across=fig.get_figwidth() * dpi, rgb=rgb)
     handles = draw_paths(ax, map_paths, path_arrays)
     finish_axes(ax, box, title)
     handles = [
@@ -130,7 +129,10 @@ def plot_map_vs_truth(
         Patch(facecolor=ESTIMATE_WALL_COLOR, label="estimated walls"),
     ] + handles
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
-    return save_figure(fig, png_path, dpi)
+    # The grid last, at the laid-out axes' width in pixels (as plot_map).
+    fig.tight_layout()
+    draw_grid(ax, view_prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
+    return save_figure(fig, png_path, dpi, laid_out=True)
 
 
 def plot_robot_maps(
@@ -164,17 +166,21 @@ def plot_robot_maps(
     fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(1, len(panels), width_ratios=spans_x)
+    axes = []
     for k, (name, prob, resolution_m, origin_xy, map_path, path_arrays, box) in enumerate(panels):
         ax = fig.add_subplot(grid[0, k])
-        pixels_across = fig_w * dpi * spans_x[k] / sum(spans_x)
-        draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=pixels_across)
         draw_paths(ax, [map_path], path_arrays)
         finish_axes(ax, box, name)
         if k:
             ax.set_ylabel("")
+        axes.append(ax)
     if title:
         fig.suptitle(title)
-    return save_figure(fig, png_path, dpi)
+    # The grids last, each at its laid-out panel's width in pixels (as plot_map).
+    fig.tight_layout()
+    for ax, (name, prob, resolution_m, origin_xy, map_path, path_arrays, box) in zip(axes, panels):
+        draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width)
+    return save_figure(fig, png_path, dpi, laid_out=True)
 
 
 def plot_encounter_diagram(
