@@ -166,3 +166,30 @@ def test_robot_maps_wider_than_their_panels_keep_every_wall(tmp_path):
     dark = row[ends[0] : starts[1]] < 0.2
     runs = np.count_nonzero(dark[1:] & ~dark[:-1]) + int(dark[0])
     assert runs == len(walls), f"{runs} dark columns for {len(walls)} walls"
+
+
+def test_map_vs_truth_wider_than_its_axes_keeps_every_true_wall(tmp_path):
+    import matplotlib.image
+
+    from fleetslam.viz.maps import UNKNOWN_RGB
+    from fleetslam.viz.team import TRUE_WALL_GREY
+
+    # As above, one panel: the true walls, mid grey, each a one-cell column of a map
+    # cut to blocks. A plain mean of the colours would fade them to a light grey.
+    truth = np.full((800, 6000), 0.05, dtype=np.float32)
+    walls = np.arange(18, 6000, 37)
+    truth[:, walls] = 0.95
+    xy = np.array([[1.0, 3.0], [299.0, 3.0]])
+    png = plot_map_vs_truth(tmp_path / "wide.png", truth, 0.05, (0.0, 0.0), np.zeros(truth.shape, bool),
+                            {"robot0": xy}, dpi=100)
+    grey = matplotlib.image.imread(png)[..., :3].mean(axis=2)
+    # A row half way up the map: below the legend, above the path and the scale bar.
+    rows = np.flatnonzero((np.abs(grey - TRUE_WALL_GREY) < 0.05).sum(axis=1) > 100)
+    assert len(rows), "no row of the picture shows the true walls' grey"
+    row = grey[rows[len(rows) // 2]]
+    unknown = np.abs(row - np.mean(UNKNOWN_RGB)) < 0.02
+    starts = np.flatnonzero(unknown[1:] & ~unknown[:-1]) + 1
+    ends = np.flatnonzero(~unknown[1:] & unknown[:-1]) + 1
+    wall = np.abs(row[ends[0] : starts[1]] - TRUE_WALL_GREY) < 0.05
+    runs = np.count_nonzero(wall[1:] & ~wall[:-1]) + int(wall[0])
+    assert runs == len(walls), f"{runs} grey columns for {len(walls)} walls"

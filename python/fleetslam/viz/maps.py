@@ -196,7 +196,8 @@ def draw_grid(
     rgb: Optional[np.ndarray] = None,
 ) -> None:
     """Draw the cells of ``prob`` (or of ``rgb``, the same cells) in ``box``;
-    the background is the unknown colour."""
+    the background is the unknown colour. Cut to blocks, a block with a wall of
+    ``prob`` is drawn in its walls' colour."""
     origin_x, origin_y = origin_xy
     x_lo, x_hi, y_lo, y_hi = box
     grid = as_bands(prob)
@@ -221,7 +222,8 @@ def draw_grid(
     elif rgb is None:
         rgba = rgba_bytes(block_mean_rgb(grid, step, (ix0, ix1, iy0, iy1)))
     else:
-        rgba = rgba_bytes(block_mean(rgb[iy0:iy1, ix0:ix1], step))
+        wall = grid.rows(iy0, iy1)[:, ix0:ix1] >= OCCUPIED_PROB if step > 1 else None
+        rgba = rgba_bytes(block_mean(rgb[iy0:iy1, ix0:ix1], step, wall))
     ax.add_artist(
         CellImage(
             rgba,
@@ -331,12 +333,22 @@ def _block_mean_rgb(prob: np.ndarray, step: int) -> np.ndarray:
     return rgb
 
 
-def block_mean(rgb: np.ndarray, step: int) -> np.ndarray:
+def block_mean(rgb: np.ndarray, step: int, wall: Optional[np.ndarray] = None) -> np.ndarray:
     """An ``(H, W, 3)`` image averaged over ``step`` × ``step`` blocks; past its
-    edge, the unknown colour."""
+    edge, the unknown colour. With ``wall`` (``(H, W)`` bools), a block with a wall
+    cell takes the mean colour of its wall cells, so that walls stay drawn (as
+    :func:`block_mean_rgb` keeps them black)."""
     if step <= 1:
         return rgb
-    return _blocks(rgb, step, UNKNOWN_RGB).mean(axis=(1, 3))
+    mean = _blocks(rgb, step, UNKNOWN_RGB).mean(axis=(1, 3))
+    if wall is None:
+        return mean
+    walls = _blocks(wall, step, 0.0)  # 1.0 on a wall cell
+    count = walls.sum(axis=(1, 3))
+    wall_sum = (_blocks(rgb, step, UNKNOWN_RGB) * walls[..., None]).sum(axis=(1, 3))
+    has_wall = count > 0
+    mean[has_wall] = wall_sum[has_wall] / count[has_wall][:, None]
+    return mean
 
 
 def draw_paths(ax, paths: Sequence[MapPath], path_arrays: Sequence[np.ndarray]) -> list:
