@@ -340,12 +340,13 @@ def block_mean(rgb: np.ndarray, step: int, wall: Optional[np.ndarray] = None) ->
     :func:`block_mean_rgb` keeps them black)."""
     if step <= 1:
         return rgb
-    mean = _blocks(rgb, step, UNKNOWN_RGB).mean(axis=(1, 3))
+    blocks = _blocks(rgb, step, UNKNOWN_RGB)
+    mean = blocks.mean(axis=(1, 3))
     if wall is None:
         return mean
     walls = _blocks(wall, step, 0.0)  # 1.0 on a wall cell
     count = walls.sum(axis=(1, 3))
-    wall_sum = (_blocks(rgb, step, UNKNOWN_RGB) * walls[..., None]).sum(axis=(1, 3))
+    wall_sum = (blocks * walls[..., None]).sum(axis=(1, 3))
     has_wall = count > 0
     mean[has_wall] = wall_sum[has_wall] / count[has_wall][:, None]
     return mean
