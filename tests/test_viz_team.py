@@ -138,58 +138,59 @@ def test_map_vs_truth(tmp_path):
     assert _pixels_of(png, ROBOT_COLORS[0]) > 30
 
 
-def test_robot_maps_wider_than_their_panels_keep_every_wall(tmp_path):
+# A corridor 300 m × 40 m at 0.05 m, several cells a pixel, crossed by a one-cell wall
+# every 37 cells.
+WIDE_WALLS = np.arange(18, 6000, 37)
+
+
+def _wide_map(walls: bool) -> np.ndarray:
+    prob = np.full((800, 6000), 0.05, dtype=np.float32)
+    if walls:
+        prob[:, WIDE_WALLS] = 0.95
+    return prob
+
+
+def _walls_shown(png, is_wall, where: float) -> int:
+    """The wall columns in a row of the picture, `where` (0 top, 1 bottom) of the way
+    down the rows that show walls, within the first panel's map: from the end of its
+    left unknown margin to the start of its right one (its frame lies outside them)."""
     import matplotlib.image
 
     from fleetslam.viz.maps import UNKNOWN_RGB
 
-    # Three panels of 300 m × 40 m at 0.05 m, several cells a pixel; the first is
-    # crossed by a one-cell wall every 37 cells, and each wall must show as a dark
-    # column. (Blocks sized for a share of the figure's width, margins included, come
-    # out smaller than the panel's pixels, and the nearest block then skips walls.)
-    prob = np.full((800, 6000), 0.05, dtype=np.float32)
-    walls = np.arange(18, 6000, 37)
-    walled = prob.copy()
-    walled[:, walls] = 0.95
-    xy = np.array([[1.0, 3.0], [299.0, 3.0]])
-    maps = [("robot0", walled, 0.05, (0.0, 0.0), xy)] + [(f"robot{k}", prob, 0.05, (0.0, 0.0), xy) for k in (1, 2)]
-    png = plot_robot_maps(tmp_path / "wide.png", maps, dpi=100)
     grey = matplotlib.image.imread(png)[..., :3].mean(axis=2)
-    # A row through the upper part of the maps, clear of the paths and the scale bars;
-    # of it, the first panel's map: from the end of its left unknown margin to the
-    # start of its right one.
-    rows = np.flatnonzero((grey < 0.2).sum(axis=1) > 100)
-    row = grey[rows[len(rows) // 4]]
+    rows = np.flatnonzero(is_wall(grey).sum(axis=1) > 100)
+    assert len(rows), "no row of the picture shows walls"
+    row = grey[rows[int(where * len(rows))]]
     unknown = np.abs(row - np.mean(UNKNOWN_RGB)) < 0.02
     starts = np.flatnonzero(unknown[1:] & ~unknown[:-1]) + 1
     ends = np.flatnonzero(~unknown[1:] & unknown[:-1]) + 1
-    dark = row[ends[0] : starts[1]] < 0.2
-    runs = np.count_nonzero(dark[1:] & ~dark[:-1]) + int(dark[0])
-    assert runs == len(walls), f"{runs} dark columns for {len(walls)} walls"
+    wall = is_wall(row[ends[0] : starts[1]])
+    return int(np.count_nonzero(wall[1:] & ~wall[:-1]) + wall[0])
+
+
+def test_robot_maps_wider_than_their_panels_keep_every_wall(tmp_path):
+    # Three panels, the first with the walls: each must show as a dark column. (Blocks
+    # sized for a share of the figure's width, margins included, come out smaller than
+    # the panel's pixels, and the nearest block then skips walls.)
+    xy = np.array([[1.0, 3.0], [299.0, 3.0]])
+    maps = [("robot0", _wide_map(True), 0.05, (0.0, 0.0), xy)]
+    maps += [(f"robot{k}", _wide_map(False), 0.05, (0.0, 0.0), xy) for k in (1, 2)]
+    png = plot_robot_maps(tmp_path / "wide.png", maps, dpi=100)
+    # A row through the upper part of the maps, clear of the paths and the scale bars.
+    shown = _walls_shown(png, lambda grey: grey < 0.2, 0.25)
+    assert shown == len(WIDE_WALLS), f"{shown} dark columns for {len(WIDE_WALLS)} walls"
 
 
 def test_map_vs_truth_wider_than_its_axes_keeps_every_true_wall(tmp_path):
-    import matplotlib.image
-
-    from fleetslam.viz.maps import UNKNOWN_RGB
     from fleetslam.viz.team import TRUE_WALL_GREY
 
-    # As above, one panel: the true walls, mid grey, each a one-cell column of a map
-    # cut to blocks. A plain mean of the colours would fade them to a light grey.
-    truth = np.full((800, 6000), 0.05, dtype=np.float32)
-    walls = np.arange(18, 6000, 37)
-    truth[:, walls] = 0.95
+    # The true walls, mid grey, each a one-cell column of a map cut to blocks. A plain
+    # mean of the colours would fade them to a light grey.
+    truth = _wide_map(True)
     xy = np.array([[1.0, 3.0], [299.0, 3.0]])
     png = plot_map_vs_truth(tmp_path / "wide.png", truth, 0.05, (0.0, 0.0), np.zeros(truth.shape, bool),
                             {"robot0": xy}, dpi=100)
-    grey = matplotlib.image.imread(png)[..., :3].mean(axis=2)
     # A row half way up the map: below the legend, above the path and the scale bar.
-    rows = np.flatnonzero((np.abs(grey - TRUE_WALL_GREY) < 0.05).sum(axis=1) > 100)
-    assert len(rows), "no row of the picture shows the true walls' grey"
-    row = grey[rows[len(rows) // 2]]
-    unknown = np.abs(row - np.mean(UNKNOWN_RGB)) < 0.02
-    starts = np.flatnonzero(unknown[1:] & ~unknown[:-1]) + 1
-    ends = np.flatnonzero(~unknown[1:] & unknown[:-1]) + 1
-    wall = np.abs(row[ends[0] : starts[1]] - TRUE_WALL_GREY) < 0.05
-    runs = np.count_nonzero(wall[1:] & ~wall[:-1]) + int(wall[0])
-    assert runs == len(walls), f"{runs} grey columns for {len(walls)} walls"
+    shown = _walls_shown(png, lambda grey: np.abs(grey - TRUE_WALL_GREY) < 0.05, 0.5)
+    assert shown == len(WIDE_WALLS), f"{shown} grey columns for {len(WIDE_WALLS)} walls"
