@@ -110,10 +110,18 @@ def plot_map(
     finish_axes(ax, box, title)
     if handles:
         ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
-    # The grid last, at the laid-out axes' width in pixels: a floor's map is cut to
-    # that many blocks, and matplotlib resamples no more than it shows.
+    return save_map_figure(fig, png_path, dpi, [(ax, prob, resolution_m, origin_xy, box, rgb)])
+
+
+def save_map_figure(fig: Figure, png_path: PathLike, dpi: int, grids: Sequence[tuple]) -> Path:
+    """Lay the figure out, draw each of ``grids`` (``(ax, prob, resolution_m,
+    origin_xy, box, rgb)``, as :func:`draw_grid` takes them) into its axes, and write
+    the PNG (:func:`save_figure`). The grids come last, at their laid-out axes' width
+    in pixels: a floor's map is cut to that many blocks, so that a block is no
+    smaller than a pixel."""
     fig.tight_layout()
-    draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
+    for ax, prob, resolution_m, origin_xy, box, rgb in grids:
+        draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
     return save_figure(fig, png_path, dpi, laid_out=True)
 
 

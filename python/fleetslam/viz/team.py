@@ -27,13 +27,13 @@ from .maps import (
     MapPath,
     check_grid,
     check_paths,
-    draw_grid,
     draw_paths,
     finish_axes,
     map_figure,
     map_rgb,
     plot_map,
     save_figure,
+    save_map_figure,
     view_box,
 )
 
@@ -129,10 +129,7 @@ def plot_map_vs_truth(
         Patch(facecolor=ESTIMATE_WALL_COLOR, label="estimated walls"),
     ] + handles
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
-    # The grid last, at the laid-out axes' width in pixels (as plot_map).
-    fig.tight_layout()
-    draw_grid(ax, view_prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width, rgb=rgb)
-    return save_figure(fig, png_path, dpi, laid_out=True)
+    return save_map_figure(fig, png_path, dpi, [(ax, view_prob, resolution_m, origin_xy, box, rgb)])
 
 
 def plot_robot_maps(
@@ -166,21 +163,17 @@ def plot_robot_maps(
     fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(1, len(panels), width_ratios=spans_x)
-    axes = []
+    grids = []
     for k, (name, prob, resolution_m, origin_xy, map_path, path_arrays, box) in enumerate(panels):
         ax = fig.add_subplot(grid[0, k])
         draw_paths(ax, [map_path], path_arrays)
         finish_axes(ax, box, name)
         if k:
             ax.set_ylabel("")
-        axes.append(ax)
+        grids.append((ax, prob, resolution_m, origin_xy, box, None))
     if title:
         fig.suptitle(title)
-    # The grids last, each at its laid-out panel's width in pixels (as plot_map).
-    fig.tight_layout()
-    for ax, (name, prob, resolution_m, origin_xy, map_path, path_arrays, box) in zip(axes, panels):
-        draw_grid(ax, prob, resolution_m, origin_xy, box, pixels_across=ax.get_window_extent().width)
-    return save_figure(fig, png_path, dpi, laid_out=True)
+    return save_map_figure(fig, png_path, dpi, grids)
 
 
 def plot_encounter_diagram(
