@@ -19,6 +19,11 @@
 //! that changes. Space seen again and again (free space crossed by every scan, walls
 //! hit by every scan) then stays shared between the particles: on the simulated
 //! teams they hold 30-50% fewer tiles (docs/benchmarks.md).
+//!
+//! Nor is a beam's walk across a tile whose every cell sits at the free clamp (the
+//! floor): such a tile is marked in its chunk, and the walk jumps to where the beam
+//! leaves it (`Line::leave_box`) without reading it. On a simulated team that is
+//! half the cells the beams cross.
 
 use crate::geometry::floor_i32;
 use std::collections::HashSet;
@@ -47,17 +52,45 @@ const GROW_MARGIN_CHUNKS: i32 = 1;
 #[derive(Clone, Debug)]
 struct Chunk {
     tiles: [Option<Arc<Tile>>; CHUNK_SIZE * CHUNK_SIZE],
+    /// A bit per slot: its tile is all at `floor` (`Tile::all_at_floor`). Set after a
+    /// beam writes a tile that it leaves so (`mark_if_at_floor`), cleared by any
+    /// write access (`tile_mut`): a set bit is always true. A beam reads it here, on
+    /// the chunk's line that every tile of the chunk shares, not on the tile's own.
+    at_floor: [u64; CHUNK_SIZE * CHUNK_SIZE / 64],
+    floor: f32,
 }
 
 impl Chunk {
     fn empty() -> Self {
-        Chunk { tiles: std::array::from_fn(|_| None) }
+        Chunk { tiles: std::array::from_fn(|_| None), at_floor: [0; CHUNK_SIZE * CHUNK_SIZE / 64], floor: f32::NAN }
     }
 
     /// Tile (tx, ty) of this chunk to write, created if need be and un-shared.
     #[inline]
     fn tile_mut(&mut self, tx: i32, ty: i32) -> &mut Tile {
-        Arc::make_mut(self.tiles[tile_in_chunk(tx, ty)].get_or_insert_with(|| Arc::new(Tile::empty())))
+        let i = tile_in_chunk(tx, ty);
+        self.at_floor[i / 64] &= !(1 << (i % 64));
+        Arc::make_mut(self.tiles[i].get_or_insert_with(|| Arc::new(Tile::empty())))
+    }
+
+    /// Whether tile (tx, ty) is marked all at -`clamp`.
+    #[inline]
+    fn tile_at_floor(&self, tx: i32, ty: i32, clamp: f32) -> bool {
+        let i = tile_in_chunk(tx, ty);
+        self.floor == -clamp && self.at_floor[i / 64] >> (i % 64) & 1 == 1
+    }
+
+    /// Marks tile (tx, ty) if it is all at -`clamp`.
+    #[inline]
+    fn mark_if_at_floor(&mut self, tx: i32, ty: i32, clamp: f32) {
+        let i = tile_in_chunk(tx, ty);
+        if self.tiles[i].as_deref().is_some_and(|t| t.all_at_floor(clamp)) {
+            if self.floor != -clamp {
+                self.at_floor = [0; CHUNK_SIZE * CHUNK_SIZE / 64];
+                self.floor = -clamp;
+            }
+            self.at_floor[i / 64] |= 1 << (i % 64);
+        }
     }
 }
 
@@ -76,19 +109,48 @@ pub struct Tile {
     known: [u16; TILE_SIZE],
     occupied: [u16; TILE_SIZE],
     pub cells: [f32; TILE_SIZE * TILE_SIZE],
+    /// How many cells sit at `floor`: -clamp, the free end of the clamp the last write
+    /// used (NaN before the first). A tile whose every cell is there is open space
+    /// seen again and again, which a free beam crosses without changing a cell
+    /// (`GridBand::add_beam` jumps across it).
+    at_floor: u16,
+    floor: f32,
 }
+
+/// Cells in a tile: `Tile::at_floor` when every one is at the floor.
+const TILE_CELLS: u16 = (TILE_SIZE * TILE_SIZE) as u16;
 
 const _: () = assert!(TILE_SIZE <= 16, "a tile row's bit mask is a u16");
 
 impl Tile {
     fn empty() -> Self {
-        Tile { known: [0; TILE_SIZE], occupied: [0; TILE_SIZE], cells: [0.0; TILE_SIZE * TILE_SIZE] }
+        Tile {
+            known: [0; TILE_SIZE],
+            occupied: [0; TILE_SIZE],
+            cells: [0.0; TILE_SIZE * TILE_SIZE],
+            at_floor: 0,
+            floor: f32::NAN,
+        }
     }
 
-    /// Sets cell (col, row) to `v` and its bits.
+    /// Whether every cell is at -`clamp`: adding a free log-odds to any leaves it.
     #[inline]
-    fn set(&mut self, col: usize, row: usize, v: f32, occupied_above: f32) {
-        self.cells[(row << TILE_BITS) + col] = v;
+    fn all_at_floor(&self, clamp: f32) -> bool {
+        self.at_floor == TILE_CELLS && self.floor == -clamp
+    }
+
+    /// Sets cell (col, row) to `v`, written with clamp `clamp`, and its bits and count.
+    #[inline]
+    fn set(&mut self, col: usize, row: usize, v: f32, occupied_above: f32, clamp: f32) {
+        if self.floor != -clamp {
+            // A write with another clamp than the last (or the first write): count anew.
+            self.floor = -clamp;
+            self.at_floor = self.cells.iter().filter(|&&c| c == -clamp).count() as u16;
+        }
+        let i = (row << TILE_BITS) + col;
+        self.at_floor -= u16::from(self.cells[i] == self.floor);
+        self.at_floor += u16::from(v == self.floor);
+        self.cells[i] = v;
         let bit = 1u16 << col;
         self.known[row] |= bit;
         if v > occupied_above {
@@ -327,7 +389,7 @@ impl TiledGrid {
         let Some(tile) = self.tile_mut(tx, ty) else { return }; // unreachable: covered just above
         let (col, row) = ((cell.0 & TILE_MASK) as usize, (cell.1 & TILE_MASK) as usize);
         let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
-        tile.set(col, row, v, occupied_above);
+        tile.set(col, row, v, occupied_above, clamp);
     }
 
     /// Adds `delta` to each cell in turn, clamping to [-clamp, clamp]: the end points
@@ -377,7 +439,7 @@ impl TiledGrid {
             }
             let Some((_, tile)) = current.as_mut() else { continue };
             let v = added(tile.cells[(row << TILE_BITS) + col], delta, clamp);
-            tile.set(col, row, v, occupied_above);
+            tile.set(col, row, v, occupied_above, clamp);
         }
     }
 
@@ -567,57 +629,65 @@ impl GridBand<'_> {
             return;
         }
         let occupied_above = self.occupied_above;
-        let (mut x, mut y) = from;
-        let dx = (to.0 - x).abs();
-        let dy = -(to.1 - y).abs();
-        let sx = if x < to.0 { 1 } else { -1 };
-        let sy = if y < to.1 { 1 } else { -1 };
-        let mut err = dx + dy;
-        let step = |x: &mut i32, y: &mut i32, err: &mut i32| {
-            let e2 = 2 * *err;
-            if e2 >= dy {
-                *err += dy;
-                *x += sx;
-            }
-            if e2 <= dx {
-                *err += dx;
-                *y += sy;
-            }
-        };
+        // Whether a free add leaves a cell at the floor (-clamp) as it is: then a tile
+        // all at the floor that the beam only crosses changes nowhere.
+        let free_keeps_floor = added(-clamp, free, clamp) == -clamp;
+        let mut line = Line::new(from, to);
         let (x0, y0, w, h, rows) = (self.x0, self.y0, self.w, self.h, self.rows.clone());
         let chunks = &mut *self.chunks;
         loop {
-            let (tx, ty) = (x >> TILE_BITS, y >> TILE_BITS);
+            let (tx, ty) = (line.x >> TILE_BITS, line.y >> TILE_BITS);
             let (cx, cy) = ((tx >> CHUNK_BITS) - x0, (ty >> CHUNK_BITS) - y0);
             if cx < 0 || cy < 0 || cx >= w || cy >= h {
                 return;
             }
             if !rows.contains(&cy) {
-                // Not this band's: past it for good, or not there yet.
-                if (x, y) == to || (sy > 0) == (cy >= rows.end) {
+                // Not this band's: past it for good, or not there yet. If not yet, the
+                // beam, which reaches into the band's rows (above), leaves this chunk
+                // row before its end: jump to the next row.
+                if (line.sy > 0) == (cy >= rows.end) {
                     return;
                 }
-                step(&mut x, &mut y, &mut err);
+                let row_lo = (cy + y0) << CELL_TO_CHUNK;
+                line.leave_box((i32::MIN, row_lo), (i32::MAX, row_lo + CHUNK_CELLS - 1));
                 continue;
             }
             let index = ((cy - rows.start) * w + cx) as usize;
-            let in_tile = |x: i32, y: i32| (x >> TILE_BITS, y >> TILE_BITS) == (tx, ty);
-            // 1. Read the tile first: a cell that the add leaves as it is (one held at
+            let in_tile = |(x, y): Cell| (x >> TILE_BITS, y >> TILE_BITS) == (tx, ty);
+            let chunk = chunks[index].as_deref();
+            // 1. A tile all at the floor, which the beam crosses without ending in it,
+            //    stays as it is: jump to where the beam leaves it. (Open space seen
+            //    again and again: half the cells the simulated teams' beams cross,
+            //    docs/benchmarks.md.)
+            if free_keeps_floor && chunk.is_some_and(|c| c.tile_at_floor(tx, ty, clamp)) && !in_tile(to) {
+                let lo = (tx << TILE_BITS, ty << TILE_BITS);
+                line.leave_box(lo, (lo.0 + TILE_MASK, lo.1 + TILE_MASK));
+                continue;
+            }
+            // 2. Read the tile first: a cell that the add leaves as it is (one held at
             //    the clamp) needs no write, so a tile whose cells along the line all
             //    stay is not un-shared from the grids that share it.
-            if let Some(tile) = chunks[index].as_deref().and_then(|c| c.tiles[tile_in_chunk(tx, ty)].as_deref()) {
+            if let Some(tile) = chunk.and_then(|c| c.tiles[tile_in_chunk(tx, ty)].as_deref()) {
                 let mut left_tile = false;
                 loop {
-                    let last = (x, y) == to;
-                    let old = tile.cells[(((y & TILE_MASK) as usize) << TILE_BITS) + (x & TILE_MASK) as usize];
-                    if added(old, if last { end } else { free }, clamp) != old {
+                    let last = line.at() == to;
+                    let old = tile.cells[(((line.y & TILE_MASK) as usize) << TILE_BITS) + (line.x & TILE_MASK) as usize];
+                    // (A free add, < 0, leaves exactly the cells at the floor as they are.)
+                    let stays = if last {
+                        added(old, end, clamp) == old
+                    } else if free < 0.0 {
+                        old == -clamp
+                    } else {
+                        added(old, free, clamp) == old
+                    };
+                    if !stays {
                         break;
                     }
                     if last {
                         return;
                     }
-                    step(&mut x, &mut y, &mut err);
-                    if !in_tile(x, y) {
+                    line.step();
+                    if !in_tile(line.at()) {
                         left_tile = true;
                         break;
                     }
@@ -626,22 +696,111 @@ impl GridBand<'_> {
                     continue;
                 }
             }
-            // 2. Write the rest of the line in this tile, its chunk and it un-shared.
+            // 3. Write the rest of the line in this tile, its chunk and it un-shared,
+            //    and mark the tile if that left it all at the floor.
             let chunk = Arc::make_mut(chunks[index].get_or_insert_with(|| Arc::new(Chunk::empty())));
             let tile = chunk.tile_mut(tx, ty);
-            loop {
-                let last = (x, y) == to;
-                let (col, row) = ((x & TILE_MASK) as usize, (y & TILE_MASK) as usize);
+            let ended = loop {
+                let last = line.at() == to;
+                let (col, row) = ((line.x & TILE_MASK) as usize, (line.y & TILE_MASK) as usize);
                 let v = added(tile.cells[(row << TILE_BITS) + col], if last { end } else { free }, clamp);
-                tile.set(col, row, v, occupied_above);
+                tile.set(col, row, v, occupied_above, clamp);
                 if last {
-                    return;
+                    break true;
                 }
-                step(&mut x, &mut y, &mut err);
-                if !in_tile(x, y) {
-                    break;
+                line.step();
+                if !in_tile(line.at()) {
+                    break false;
                 }
+            };
+            chunk.mark_if_at_floor(tx, ty, clamp);
+            if ended {
+                return;
             }
+        }
+    }
+}
+
+/// The Bresenham walk of a beam from one cell to another (all octants, each step
+/// to one of the 8 neighbours), a cell at a time or a box at a time.
+#[derive(Clone, Copy, Debug)]
+struct Line {
+    x: i32,
+    y: i32,
+    /// |to.x - from.x| and -|to.y - from.y|.
+    dx: i32,
+    dy: i32,
+    sx: i32,
+    sy: i32,
+    err: i32,
+}
+
+impl Line {
+    fn new(from: Cell, to: Cell) -> Self {
+        let dx = (to.0 - from.0).abs();
+        let dy = -(to.1 - from.1).abs();
+        let sx = if from.0 < to.0 { 1 } else { -1 };
+        let sy = if from.1 < to.1 { 1 } else { -1 };
+        Line { x: from.0, y: from.1, dx, dy, sx, sy, err: dx + dy }
+    }
+
+    #[inline]
+    fn at(&self) -> Cell {
+        (self.x, self.y)
+    }
+
+    /// One cell on.
+    #[inline]
+    fn step(&mut self) {
+        let e2 = 2 * self.err;
+        if e2 >= self.dy {
+            self.err += self.dy;
+            self.x += self.sx;
+        }
+        if e2 <= self.dx {
+            self.err += self.dx;
+            self.y += self.sy;
+        }
+    }
+
+    /// As many steps as take the walk out of the box [lo, hi] it is in (both corners
+    /// included), at once; the line must leave the box before its end, if it has one.
+    ///
+    /// Along the major axis every step moves one cell; along the minor one the error
+    /// term stays in a window one major span wide, so the minor moves after k steps
+    /// are a floor division: for x major (dx >= |dy|) err lies in (dx/2 - |dy|,
+    /// 3dx/2 - |dy|] and m(k) = floor((3dx - 2|dy| - 2(err - k|dy|)) / 2dx); for y major
+    /// err lies in [dx - 3|dy|/2, dx - |dy|/2) and m(k) = floor((2(err + k dx) - 2dx +
+    /// 3|dy|) / 2|dy|). The steps taken are the fewest that take either axis out.
+    fn leave_box(&mut self, lo: Cell, hi: Cell) {
+        let (dx, ady, err) = (i64::from(self.dx), -i64::from(self.dy), i64::from(self.err));
+        // Cells to go, along each axis, until the first one outside the box.
+        let to_go = |at: i32, s: i32, lo: i32, hi: i32| {
+            let (at, lo, hi) = (i64::from(at), i64::from(lo), i64::from(hi));
+            if s > 0 {
+                hi - at + 1
+            } else {
+                at - lo + 1
+            }
+        };
+        let (nx, ny) = (to_go(self.x, self.sx, lo.0, hi.0), to_go(self.y, self.sy, lo.1, hi.1));
+        let ceil_div = |a: i64, b: i64| -(-a).div_euclid(b);
+        if dx >= ady {
+            // Every step moves x; the fewest steps after which y has moved ny cells.
+            let k_minor = if ady == 0 { i64::MAX } else { ceil_div(2 * ny * dx - 3 * dx + 2 * ady + 2 * err, 2 * ady) };
+            let k = nx.min(k_minor);
+            let m = (3 * dx - 2 * ady - 2 * (err - k * ady)).div_euclid(2 * dx);
+            self.x += (k as i32) * self.sx;
+            self.y += (m as i32) * self.sy;
+            self.err = (err - k * ady + m * dx) as i32;
+        } else {
+            // Every step moves y; the fewest steps after which x has moved nx cells.
+            let k_minor = if dx == 0 { i64::MAX } else { ceil_div(2 * nx * ady - 3 * ady + 2 * dx - 2 * err, 2 * dx) };
+            let k = ny.min(k_minor);
+            let m = (2 * (err + k * dx) - 2 * dx + 3 * ady).div_euclid(2 * ady);
+            self.y += (k as i32) * self.sy;
+            self.x += (m as i32) * self.sx;
+            self.err = (err + k * dx - m * ady) as i32;
         }
     }
 }
@@ -789,6 +948,67 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&n| n > 50), "{seen:?}");
+        // And each tile's count of cells at the floor, which beams jump across by.
+        for (_, tile) in g.tiles() {
+            assert_eq!(tile.floor, -6.0);
+            assert_eq!(usize::from(tile.at_floor), tile.cells.iter().filter(|&&c| c == -6.0).count());
+        }
+    }
+
+    #[test]
+    fn beams_across_tiles_at_the_floor_equal_cell_by_cell_adds() {
+        // Open space seen so often that whole tiles sit at the free clamp, walls at
+        // its edge; then beams from inside it, some ending in it, some on the walls,
+        // some starting in a tile at the floor, at every angle.
+        let (free, occupied, clamp) = (-0.4, 0.85, 2.0);
+        let mut a = TiledGrid::new(0.05);
+        a.ensure_covers((-120, -120), (120, 120));
+        for _ in 0..6 {
+            for y in -70..70 {
+                a.add_beam((-70, y), (69, y), free, free, clamp);
+            }
+        }
+        for i in -70..70 {
+            for c in [(i, -71), (i, 70), (-71, i), (70, i)] {
+                a.add(c, occupied, clamp);
+            }
+        }
+        let marked = |g: &TiledGrid| {
+            let mut n = 0;
+            for ((tx, ty), tile) in g.tiles() {
+                if g.chunks[g.chunk_index(tx, ty).unwrap()].as_deref().unwrap().tile_at_floor(tx, ty, clamp) {
+                    assert!(tile.all_at_floor(clamp), "tile ({tx}, {ty}) marked but not all at the floor");
+                    n += 1;
+                }
+            }
+            n
+        };
+        let before = marked(&a);
+        assert!(before >= 64, "{before} tiles marked at the floor");
+        // A mark stays true through writes of every kind to marked tiles.
+        let mut c = a.clone();
+        c.add((3, 3), occupied, clamp);
+        c.add_points((-60..60).map(|i| (i, -i)), occupied, clamp);
+        c.add_beam((-60, 50), (60, 50), occupied, occupied, clamp);
+        let after = marked(&c);
+        assert!(after < before - 16 && after > 16, "{before} tiles marked, then {after}");
+        let mut b = a.clone();
+        for k in 0..360 {
+            let angle = f64::from(k) * std::f64::consts::TAU / 360.0;
+            let from = ((k % 7) * 3 - 9, (k % 5) * 4 - 8);
+            for range in [30.0, 64.0, 100.0] {
+                let to = (from.0 + (range * angle.cos()).round() as i32, from.1 + (range * angle.sin()).round() as i32);
+                a.add_beam(from, to, free, occupied, clamp);
+                crate::models::mapping::trace(from, to, |c| b.add(c, free, clamp));
+                b.add(to, occupied, clamp);
+            }
+        }
+        for y in -120..=120 {
+            for x in -120..=120 {
+                assert_eq!(a.get((x, y)), b.get((x, y)), "cell ({x}, {y})");
+                assert_eq!(a.state((x, y)), b.state((x, y)), "cell ({x}, {y})");
+            }
+        }
     }
 
     #[test]
@@ -877,7 +1097,60 @@ mod tests {
         assert_eq!(original.to_dense(), before);
     }
 
+    #[test]
+    fn beams_written_band_by_band_are_the_beams_written_whole() {
+        // Six chunk rows, cut into bands of 1, 2 and 3 rows; beams at every angle
+        // across them, long and short, some ending outside the rectangle's rows.
+        let mut whole = TiledGrid::new(0.05);
+        whole.ensure_covers((-300, -700), (300, 700));
+        let mut banded = whole.clone();
+        let (rows, _) = whole.chunk_rows();
+        let parts = [1, 2, rows - 3];
+        let mut beams = Vec::new();
+        for k in 0..720 {
+            let angle = f64::from(k) * std::f64::consts::TAU / 720.0;
+            let from = ((k % 11) * 20 - 100, (k % 13) * 90 - 560);
+            let range = [40.0, 300.0, 900.0][k as usize % 3];
+            beams.push((from, (from.0 + (range * angle.cos()).round() as i32, from.1 + (range * angle.sin()).round() as i32)));
+        }
+        for &(from, to) in &beams {
+            whole.add_beam(from, to, -0.4, 0.85, 5.0);
+        }
+        for band in &mut banded.bands_mut(&parts) {
+            for &(from, to) in &beams {
+                band.add_beam(from, to, -0.4, 0.85, 5.0);
+            }
+        }
+        let (lo, w, h) = whole.observed_box().unwrap();
+        assert!(h > 5 * CHUNK_CELLS as usize, "the beams span the bands");
+        assert_eq!(banded.dense_rows(lo, w, 0..h), whole.dense_rows(lo, w, 0..h));
+    }
+
     proptest! {
+        #[test]
+        fn leaving_a_box_at_once_is_stepping_out_of_it(
+            from in (-200i32..200, -200i32..200),
+            to in (-200i32..200, -200i32..200),
+            steps in 0usize..400,
+            below in (0i32..40, 0i32..40),
+            above in (0i32..40, 0i32..40),
+        ) {
+            // Walk a while, then take a box around where the walk is that the line's
+            // end lies outside of.
+            let mut walk = Line::new(from, to);
+            for _ in 0..steps {
+                if walk.at() == to { break; }
+                walk.step();
+            }
+            let (lo, hi) = ((walk.x - below.0, walk.y - below.1), (walk.x + above.0, walk.y + above.1));
+            let inside = |(x, y): Cell| (lo.0..=hi.0).contains(&x) && (lo.1..=hi.1).contains(&y);
+            prop_assume!(!inside(to));
+            let mut jump = walk;
+            jump.leave_box(lo, hi);
+            while inside(walk.at()) { walk.step(); }
+            prop_assert_eq!((jump.at(), jump.err), (walk.at(), walk.err));
+        }
+
         #[test]
         fn writes_to_a_copy_never_reach_the_original(
             writes in proptest::collection::vec((-300i32..300, -300i32..300, -2.0f32..2.0), 1..60),
