@@ -771,7 +771,9 @@ impl Line {
     /// are a floor division: for x major (dx >= |dy|) err lies in (dx/2 - |dy|,
     /// 3dx/2 - |dy|] and m(k) = floor((3dx - 2|dy| - 2(err - k|dy|)) / 2dx); for y major
     /// err lies in [dx - 3|dy|/2, dx - |dy|/2) and m(k) = floor((2(err + k dx) - 2dx +
-    /// 3|dy|) / 2|dy|). The steps taken are the fewest that take either axis out.
+    /// 3|dy|) / 2|dy|). The walk leaves across the major axis' side if the minor moves
+    /// by then stay inside; otherwise at the fewest steps that make them leave.
+    #[inline]
     fn leave_box(&mut self, lo: Cell, hi: Cell) {
         let (dx, ady, err) = (i64::from(self.dx), -i64::from(self.dy), i64::from(self.err));
         // Cells to go, along each axis, until the first one outside the box.
@@ -786,18 +788,22 @@ impl Line {
         let (nx, ny) = (to_go(self.x, self.sx, lo.0, hi.0), to_go(self.y, self.sy, lo.1, hi.1));
         let ceil_div = |a: i64, b: i64| -(-a).div_euclid(b);
         if dx >= ady {
-            // Every step moves x; the fewest steps after which y has moved ny cells.
-            let k_minor = if ady == 0 { i64::MAX } else { ceil_div(2 * ny * dx - 3 * dx + 2 * ady + 2 * err, 2 * ady) };
-            let k = nx.min(k_minor);
-            let m = (3 * dx - 2 * ady - 2 * (err - k * ady)).div_euclid(2 * dx);
+            // Every step moves x; m(k) moves of y.
+            let m = |k: i64| (3 * dx - 2 * ady - 2 * (err - k * ady)).div_euclid(2 * dx);
+            let (k, m) = match m(nx) {
+                m if m < ny => (nx, m),
+                _ => (ceil_div(2 * ny * dx - 3 * dx + 2 * ady + 2 * err, 2 * ady), ny),
+            };
             self.x += (k as i32) * self.sx;
             self.y += (m as i32) * self.sy;
             self.err = (err - k * ady + m * dx) as i32;
         } else {
-            // Every step moves y; the fewest steps after which x has moved nx cells.
-            let k_minor = if dx == 0 { i64::MAX } else { ceil_div(2 * nx * ady - 3 * ady + 2 * dx - 2 * err, 2 * dx) };
-            let k = ny.min(k_minor);
-            let m = (2 * (err + k * dx) - 2 * dx + 3 * ady).div_euclid(2 * ady);
+            // Every step moves y; m(k) moves of x.
+            let m = |k: i64| (2 * (err + k * dx) - 2 * dx + 3 * ady).div_euclid(2 * ady);
+            let (k, m) = match m(ny) {
+                m if m < nx => (ny, m),
+                _ => (ceil_div(2 * nx * ady - 3 * ady + 2 * dx - 2 * err, 2 * dx), nx),
+            };
             self.y += (k as i32) * self.sy;
             self.x += (m as i32) * self.sx;
             self.err = (err + k * dx - m * ady) as i32;
