@@ -622,7 +622,7 @@ impl GridBand<'_> {
     }
 
     /// `TiledGrid::add_beam`, for the beam's cells in this band's rows: the others
-    /// are walked over (a beam that never enters the band is not walked).
+    /// are jumped over (a beam that never enters the band is not walked).
     pub fn add_beam(&mut self, from: Cell, to: Cell, free: f32, end: f32, clamp: f32) {
         let cell_rows = self.cell_rows();
         if from.1.max(to.1) < cell_rows.start || from.1.min(to.1) >= cell_rows.end {
