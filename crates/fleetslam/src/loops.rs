@@ -761,35 +761,43 @@ impl WideSearch<'_> {
         let config = self.config;
         let (b, pb) = (self.keys[kb], self.poses[self.keys[kb]]);
         let reach = |d: f64| (config.max_distance_m + config.wide_window_per_m * d).min(config.wide_max_window_m);
-        let graph = self.graph_travel(
-            adjacent,
-            kb,
-            (config.wide_max_window_m - config.max_distance_m) / config.wide_window_per_m.max(1e-9),
-        );
+        // The nodes near enough for the widest reach, then their graph travel: the
+        // search through the graph stops once it has them all.
         let (cx, cy) = bucket(&pb);
-        let mut map_nodes: Vec<usize> = Vec::new();
-        let mut window = (0.0f64, 0.0f64);
+        let mut near: Vec<usize> = Vec::new();
         for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
             for &ka in buckets.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v.as_slice()) {
                 let a = self.keys[ka];
                 let same = self.chain_of[a] == self.chain_of[b];
+                let pa = self.poses[a];
                 if same
                     && (ka >= kb
                         || self.path[b].stamp_secs - self.path[a].stamp_secs < config.min_separation_s
                         || self.travel[b] - self.travel[a] < config.min_travel_m)
+                    || (pa.x - pb.x).hypot(pa.y - pb.y) > config.wide_max_window_m
                 {
                     continue;
                 }
-                let d = graph.get(&ka).copied().unwrap_or(f64::INFINITY);
-                let pa = self.poses[a];
-                if d < config.wide_min_graph_m || (pa.x - pb.x).hypot(pa.y - pb.y) > reach(d) {
-                    continue;
-                }
-                map_nodes.push(ka);
-                let d = d.min(1e9);
-                window.0 = window.0.max(reach(d));
-                window.1 = window.1.max((config.window_rad + config.wide_window_rad_per_m * d).min(config.wide_max_window_rad));
+                near.push(ka);
             }
+        }
+        if near.is_empty() {
+            return (false, None);
+        }
+        let limit = (config.wide_max_window_m - config.max_distance_m) / config.wide_window_per_m.max(1e-9);
+        let graph = graph_travel(adjacent, kb, limit, &near);
+        let mut map_nodes: Vec<usize> = Vec::new();
+        let mut window = (0.0f64, 0.0f64);
+        for ka in near {
+            let d = graph[ka];
+            let pa = self.poses[self.keys[ka]];
+            if d < config.wide_min_graph_m || (pa.x - pb.x).hypot(pa.y - pb.y) > reach(d) {
+                continue;
+            }
+            map_nodes.push(ka);
+            let d = d.min(1e9);
+            window.0 = window.0.max(reach(d));
+            window.1 = window.1.max((config.window_rad + config.wide_window_rad_per_m * d).min(config.wide_max_window_rad));
         }
         if map_nodes.is_empty() {
             return (false, None);
@@ -831,45 +839,73 @@ impl WideSearch<'_> {
         let info = edge_info(&hessian, pa.theta, config.match_points / points.len() as f64);
         (true, Some((matched, Edge { a: ka, b: kb, z: pa.between(&matched), info, robust: true })))
     }
+}
 
-    /// The graph's travel from node `from` to every node it reaches within `limit`.
-    fn graph_travel(&self, adjacent: &[Vec<(usize, f64)>], from: usize, limit: f64) -> std::collections::HashMap<usize, f64> {
-        use std::cmp::Reverse;
-        use std::collections::{BinaryHeap, HashMap};
-        /// Travel ordered by `total_cmp`, for the heap.
-        struct Travel(f64);
-        impl PartialEq for Travel {
-            fn eq(&self, other: &Self) -> bool {
-                self.cmp(other).is_eq()
-            }
+/// The graph's travel from node `from` to each node, infinite beyond `limit`:
+/// Dijkstra's search, which stops once it has every node of `wanted` (the others
+/// it has not reached by then read infinite too).
+fn graph_travel(adjacent: &[Vec<(usize, f64)>], from: usize, limit: f64, wanted: &[usize]) -> Vec<f64> {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    /// Travel ordered by `total_cmp`, for the heap.
+    struct Travel(f64);
+    impl PartialEq for Travel {
+        fn eq(&self, other: &Self) -> bool {
+            self.cmp(other).is_eq()
         }
-        impl Eq for Travel {}
-        impl PartialOrd for Travel {
-            fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-                Some(self.cmp(other))
-            }
-        }
-        impl Ord for Travel {
-            fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-                self.0.total_cmp(&other.0)
-            }
-        }
-        let mut done: HashMap<usize, f64> = HashMap::new();
-        let mut heap = BinaryHeap::new();
-        heap.push(Reverse((Travel(0.0), from)));
-        while let Some(Reverse((Travel(d), node))) = heap.pop() {
-            if d > limit || done.contains_key(&node) {
-                continue;
-            }
-            done.insert(node, d);
-            for &(next, w) in &adjacent[node] {
-                if !done.contains_key(&next) {
-                    heap.push(Reverse((Travel(d + w), next)));
-                }
-            }
-        }
-        done
     }
+    impl Eq for Travel {}
+    impl PartialOrd for Travel {
+        fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(other))
+        }
+    }
+    impl Ord for Travel {
+        fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+            self.0.total_cmp(&other.0)
+        }
+    }
+    let mut travel = vec![f64::INFINITY; adjacent.len()];
+    let mut done = vec![false; adjacent.len()];
+    let mut is_wanted = vec![false; adjacent.len()];
+    let mut left = 0;
+    for &w in wanted {
+        left += usize::from(!is_wanted[w]);
+        is_wanted[w] = true;
+    }
+    // Tentative travel until a node is done; a node goes on the heap again only
+    // for a shorter one.
+    travel[from] = 0.0;
+    let mut heap = BinaryHeap::new();
+    heap.push(Reverse((Travel(0.0), from)));
+    while let Some(Reverse((Travel(d), node))) = heap.pop() {
+        if d > limit {
+            break;
+        }
+        if done[node] {
+            continue;
+        }
+        done[node] = true;
+        if is_wanted[node] {
+            left -= 1;
+            if left == 0 {
+                break;
+            }
+        }
+        for &(next, w) in &adjacent[node] {
+            if !done[next] && d + w < travel[next] {
+                travel[next] = d + w;
+                heap.push(Reverse((Travel(d + w), next)));
+            }
+        }
+    }
+    // What is not done is beyond the limit, or was not needed.
+    for (t, done) in travel.iter_mut().zip(done) {
+        if !done {
+            *t = f64::INFINITY;
+        }
+    }
+    travel
 }
 
 /// One Gauss-Newton step for all nodes (the `held` ones fixed), or None if the
@@ -1177,6 +1213,50 @@ mod tests_support {
 mod tests {
     use super::tests_support::*;
     use super::*;
+
+    #[test]
+    fn graph_travel_is_the_shortest_travel_to_every_wanted_node() {
+        // Random graphs whose edges weigh 0 (loops, encounters) or a travel, against
+        // relaxing every edge until nothing changes: the search's early stop and its
+        // pruned heap must give each wanted node the same travel, or infinity
+        // beyond the limit.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        for _ in 0..200 {
+            let n = rng.gen_range(2..40);
+            let mut adjacent: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+            for _ in 0..rng.gen_range(0..3 * n) {
+                let (a, b) = (rng.gen_range(0..n), rng.gen_range(0..n));
+                let w = if rng.gen_bool(0.4) { 0.0 } else { rng.gen_range(0.0..10.0) };
+                adjacent[a].push((b, w));
+                adjacent[b].push((a, w));
+            }
+            let from = rng.gen_range(0..n);
+            let limit = rng.gen_range(0.0..30.0);
+            let mut want = vec![f64::INFINITY; n];
+            want[from] = 0.0;
+            loop {
+                let mut changed = false;
+                for a in 0..n {
+                    for &(b, w) in &adjacent[a] {
+                        if want[a] + w < want[b] {
+                            want[b] = want[a] + w;
+                            changed = true;
+                        }
+                    }
+                }
+                if !changed {
+                    break;
+                }
+            }
+            let wanted: Vec<usize> = (0..n).filter(|_| rng.gen_bool(0.3)).collect();
+            let got = graph_travel(&adjacent, from, limit, &wanted);
+            for &w in &wanted {
+                let want = if want[w] <= limit { want[w] } else { f64::INFINITY };
+                assert_eq!(got[w], want, "node {w} of {n}, from {from}, limit {limit}");
+            }
+        }
+    }
 
     fn error_at_revisit(path: &[Pose2], truth: &[Pose2], i: usize) -> (f64, f64) {
         let e = truth[0].between(&truth[i]).between(&path[0].between(&path[i]));
