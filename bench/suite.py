@@ -481,6 +481,18 @@ def git_commit() -> Optional[Dict[str, Any]]:
         return None
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo, else what `platform` says): VMs of
+    one platform string run on CPUs of different speeds, and compare.py warns on it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def installed_fleetslam() -> Dict[str, Any]:
     code = "import fleetslam, json; print(json.dumps({'version': fleetslam.__version__, 'path': fleetslam.__file__}))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -541,7 +553,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         "repeat": args.repeat,
         "git": git,
         "fleetslam": installed_fleetslam(),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpu": cpu_model(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
         "metrics": [{"key": k, "label": lab, "unit": u, "better": b} for k, lab, u, b in METRICS],
         "cases": results,
     }

@@ -56,6 +56,7 @@ def test_json_has_every_field(quick_run):
     for key in ("schema", "label", "started", "quick", "particles_override", "git", "fleetslam", "machine", "metrics", "cases"):
         assert key in doc, key
     assert doc["quick"] is True and doc["label"] == "a" and doc["particles_override"] == 5
+    assert isinstance(doc["machine"]["cpu"], str) and doc["machine"]["cpu"], doc["machine"]
     assert [m["key"] for m in doc["metrics"]] == suite.METRIC_KEYS
     cases = {c["name"]: c for c in doc["cases"]}
     assert list(cases) == ["frontend", TEAM_CASE]
