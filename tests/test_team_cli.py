@@ -211,6 +211,38 @@ def test_a_join_by_encounter_is_checked_against_the_map(tmp_path: Path) -> None:
     assert any("b: joined at an encounter" in w and "reported, not applied" in w for w in warnings), warnings
 
 
+def test_encounters_that_contradict_the_map_are_warned_of(tmp_path: Path) -> None:
+    # b joins at a's first sighting and a sees it again every 4 scans after. Where the
+    # join is right, every encounter agrees with the map. Where the first detection is
+    # 3 m and 1.5 rad off, b is mapped there, the back end gives the later (right)
+    # encounters no weight, and the run says that a robot may be in the wrong place.
+    truth = write_room_log(tmp_path / "truth.clf", n=SCANS, seed=1)
+    lag = int(round(LAG_S / STEP_S))
+    runs = {}
+    for name, off in (("good", (0.0, 0.0)), ("bad", (3.0, 1.5))):
+        team = write_team(tmp_path / name)
+        lines = (team / "a.clf").read_text().splitlines()
+        seen = lines[-1].split()
+        assert seen[0] == "ROBOTSEEN"
+        seen[2], seen[4] = f"{float(seen[2]) + off[0]:.6f}", f"{float(seen[4]) + off[1]:.6f}"
+        later = []
+        for k in range(64, SCANS, 4):
+            t = 1000.0 + STEP_S * k
+            x, y, th = relative(truth[k], truth[k - lag])
+            later.append(f"ROBOTSEEN b {x:.6f} {y:.6f} {th:.6f} {t:.6f} nohost {t:.6f}")
+        (team / "a.clf").write_text("\n".join(lines[:-1] + [" ".join(seen)] + later) + "\n")
+        out = tmp_path / f"{name}-out"
+        r = run_cli("team", str(team), "-o", str(out), "--particles", "10", "-q")
+        assert r.returncode == 0, r.stderr
+        runs[name] = json.loads((out / "run.json").read_text())
+    contradicted = [w for run in runs.values() for w in run["warnings"] if "may have joined in the wrong place" in w]
+    good, bad = runs["good"]["loops"], runs["bad"]["loops"]
+    assert good["encounter_edges"] == bad["encounter_edges"] == 15, (good, bad)
+    assert good["rejected_encounters"] == 0 and bad["rejected_encounters"] >= 10, (good, bad)
+    assert len(contradicted) == 1 and contradicted[0].startswith(f"{bad['rejected_encounters']} of 15 encounters"), contradicted
+    assert not any("wrong place" in w for w in runs["good"]["warnings"]), runs["good"]["warnings"]
+
+
 def test_a_team_defaults_to_the_team_particle_count_and_a_team_of_one_to_one_robots(team_dir: Path, tmp_path: Path) -> None:
     """A team's filter holds every robot's pose, so a team of two or more gets
     TEAM_PARTICLES unless the config file or --particles says otherwise; a team of one

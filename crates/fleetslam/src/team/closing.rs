@@ -25,6 +25,17 @@ use crate::models::{draw_scans, integrate_scan, PreparedScan};
 
 use super::*;
 
+/// Whether the back end left so many encounters without weight that the map likely
+/// holds a robot in the wrong place: at least `CONTRADICTED_MIN` of them, and more
+/// than `CONTRADICTED_SHARE` of all. On the simulated teams' healthy runs the share
+/// was 0-2.6%, and 55% after a false join by overlap (docs/team.md).
+fn encounters_contradict_map(stats: &LoopStats) -> bool {
+    const CONTRADICTED_MIN: usize = 3;
+    const CONTRADICTED_SHARE: f64 = 0.25;
+    stats.rejected_encounters >= CONTRADICTED_MIN
+        && stats.rejected_encounters as f64 > CONTRADICTED_SHARE * stats.encounter_edges as f64
+}
+
 /// A scan as the filter took it: the record, and the discs (x, y, radius, robot
 /// frame) around the robots it saw, whose points were left out.
 #[derive(Clone, Debug)]
@@ -266,6 +277,17 @@ impl TeamMapper {
                 closed.paths.len(),
                 self.update_log.len(),
                 self.robots.len()
+            ));
+        }
+        // Encounters the graph gave no weight, many of them: a robot is in the map in
+        // the wrong place, most likely from a false join. Said once, when it starts.
+        let before = self.closed.as_ref().is_some_and(|c| encounters_contradict_map(&c.stats));
+        if encounters_contradict_map(&closed.stats) && !before {
+            let (rejected, total) = (closed.stats.rejected_encounters, closed.stats.encounter_edges);
+            self.warnings.push(format!(
+                "{rejected} of {total} encounters between robots in the map disagree with it by more than 9 \
+                 standard deviations (the back end gave them no weight): a robot may have joined in the wrong \
+                 place; encounters.csv lists who saw whom"
             ));
         }
         self.closed = Some(closed);
