@@ -197,6 +197,7 @@ def test_a_team_of_nodes_loses_nothing_and_maps_as_offline(sim_team, tmp_path):
     assert edges["encounter_edges"] > 0 and edges["motion_edges"] > 0, edges
     for i, d in enumerate(data):
         assert sorted(runs[i]["mapper"]["joined"]) == ROBOTS
+        assert runs[i]["mapper"]["warnings"] == offline["warnings"], f"node {i}: other warnings"
         assert {k: v for k, v in runs[i]["loops"].items() if k != "secs"} == edges, f"node {i}: another graph"
         assert (d / "node" / "map.pgm").read_bytes() == (off / "map.pgm").read_bytes(), f"node {i}: map differs"
         for robot in ROBOTS:
