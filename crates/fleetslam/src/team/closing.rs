@@ -25,9 +25,9 @@ use crate::models::{draw_scans, integrate_scan, PreparedScan};
 
 use super::*;
 
-/// Whether the back end left so many encounters without weight that the map likely
-/// holds a robot in the wrong place: at least `CONTRADICTED_MIN` of them, and more
-/// than `CONTRADICTED_SHARE` of all. On the simulated teams' healthy runs the share
+/// Whether the back end all but ignored so many encounters (`rejected_encounters`)
+/// that the map likely holds a robot in the wrong place: at least `CONTRADICTED_MIN`
+/// of them, and more than `CONTRADICTED_SHARE` of all. On the simulated teams' healthy runs the share
 /// was 0-2.6%, and 55% after a false join by overlap (docs/team.md).
 fn encounters_contradict_map(stats: &LoopStats) -> bool {
     const CONTRADICTED_MIN: usize = 3;
@@ -279,15 +279,15 @@ impl TeamMapper {
                 self.robots.len()
             ));
         }
-        // Encounters the graph gave no weight, many of them: a robot is in the map in
+        // Encounters the graph all but ignored, many of them: a robot is in the map in
         // the wrong place, most likely from a false join. Said once, when it starts.
         let before = self.closed.as_ref().is_some_and(|c| encounters_contradict_map(&c.stats));
         if encounters_contradict_map(&closed.stats) && !before {
             let (rejected, total) = (closed.stats.rejected_encounters, closed.stats.encounter_edges);
             self.warnings.push(format!(
                 "{rejected} of {total} encounters between robots in the map disagree with it by more than 9 \
-                 standard deviations (the back end gave them no weight): a robot may have joined in the wrong \
-                 place; encounters.csv lists who saw whom"
+                 standard deviations (the back end gave them under a tenth of their weight): a robot may have \
+                 joined in the wrong place; encounters.csv lists who saw whom"
             ));
         }
         self.closed = Some(closed);
