@@ -27,8 +27,9 @@ use super::*;
 
 /// Whether the back end all but ignored so many encounters (`rejected_encounters`)
 /// that the map likely holds a robot in the wrong place: at least `CONTRADICTED_MIN`
-/// of them, and more than `CONTRADICTED_SHARE` of all. On the simulated teams' healthy runs the share
-/// was 0-2.6%, and 55% after a false join by overlap (docs/team.md).
+/// of them, and more than `CONTRADICTED_SHARE` of all. On the simulated teams'
+/// healthy runs the share was 0-2.6%, and 55% after a false join by overlap
+/// (docs/team.md).
 fn encounters_contradict_map(stats: &LoopStats) -> bool {
     const CONTRADICTED_MIN: usize = 3;
     const CONTRADICTED_SHARE: f64 = 0.25;
