@@ -57,6 +57,16 @@ def write_team(folder: Path, seen_at_scan: int = 60, observed: str = "b", lag_s:
     return folder
 
 
+def move_last_sighting(team: Path, dx: float, dtheta: float, then: tuple = ()) -> None:
+    """Moves a's last ROBOTSEEN (write_team's) by dx along x and dtheta in heading,
+    and appends the lines `then` after it."""
+    lines = (team / "a.clf").read_text().splitlines()
+    seen = lines[-1].split()
+    assert seen[0] == "ROBOTSEEN"
+    seen[2], seen[4] = f"{float(seen[2]) + dx:.6f}", f"{float(seen[4]) + dtheta:.6f}"
+    (team / "a.clf").write_text("\n".join(lines[:-1] + [" ".join(seen), *then]) + "\n")
+
+
 @pytest.fixture(scope="module")
 def team_dir(tmp_path_factory) -> Path:
     return write_team(tmp_path_factory.mktemp("team") / "room")
@@ -190,11 +200,7 @@ def test_a_join_by_encounter_is_checked_against_the_map(tmp_path: Path) -> None:
     # says so in a warning and run.json, and b stays where the encounter put it.
     good = write_team(tmp_path / "good")
     bad = write_team(tmp_path / "bad")
-    lines = (bad / "a.clf").read_text().splitlines()
-    seen = lines[-1].split()
-    assert seen[0] == "ROBOTSEEN"
-    seen[2], seen[4] = f"{float(seen[2]) + 1.5:.6f}", f"{float(seen[4]) + 0.5:.6f}"
-    (bad / "a.clf").write_text("\n".join(lines[:-1] + [" ".join(seen)]) + "\n")
+    move_last_sighting(bad, 1.5, 0.5)
     checks = {}
     for team in (good, bad):
         out = tmp_path / f"{team.name}-out"
@@ -214,23 +220,19 @@ def test_a_join_by_encounter_is_checked_against_the_map(tmp_path: Path) -> None:
 def test_encounters_that_contradict_the_map_are_warned_of(tmp_path: Path) -> None:
     # b joins at a's first sighting and a sees it again every 4 scans after. Where the
     # join is right, every encounter agrees with the map. Where the first detection is
-    # 3 m and 1.5 rad off, b is mapped there, the back end gives the later (right)
-    # encounters no weight, and the run says that a robot may be in the wrong place.
+    # 3 m and 1.5 rad off, b is mapped there, the back end all but ignores the later
+    # (right) encounters, and the run says that a robot may be in the wrong place.
     truth = write_room_log(tmp_path / "truth.clf", n=SCANS, seed=1)
     lag = int(round(LAG_S / STEP_S))
     runs = {}
     for name, off in (("good", (0.0, 0.0)), ("bad", (3.0, 1.5))):
         team = write_team(tmp_path / name)
-        lines = (team / "a.clf").read_text().splitlines()
-        seen = lines[-1].split()
-        assert seen[0] == "ROBOTSEEN"
-        seen[2], seen[4] = f"{float(seen[2]) + off[0]:.6f}", f"{float(seen[4]) + off[1]:.6f}"
         later = []
         for k in range(64, SCANS, 4):
             t = 1000.0 + STEP_S * k
             x, y, th = relative(truth[k], truth[k - lag])
             later.append(f"ROBOTSEEN b {x:.6f} {y:.6f} {th:.6f} {t:.6f} nohost {t:.6f}")
-        (team / "a.clf").write_text("\n".join(lines[:-1] + [" ".join(seen)] + later) + "\n")
+        move_last_sighting(team, *off, then=later)
         out = tmp_path / f"{name}-out"
         r = run_cli("team", str(team), "-o", str(out), "--particles", "10", "-q")
         assert r.returncode == 0, r.stderr
