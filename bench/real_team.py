@@ -159,6 +159,8 @@ def build_team(log: Path, relations_path: Path, pieces: int, meet_m: float, out:
             for name, x, y, yaw in (after.get(li, []) if robotseen else []):
                 rows.append(f"ROBOTSEEN {name} {x:.6f} {y:.6f} {yaw:.6f} {t:.6f} realteam {t:.6f}")
         (team / f"robot{k}.clf").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    # No `teammates_in_scans = true`: the pieces are one robot at other times, so
+    # none shows in another's scans.
     (team / "team.toml").write_text('origin = "robot0"\n', encoding="utf-8")
 
     # The answer keys: the relations that were not encounters, and of those the

@@ -41,7 +41,8 @@ def main() -> int:
     config = load_config(None, {"filter": {"particles": args.particles}})
     mapper = _native.TeamMapper([(n, _native.read_carmen(p)) for n, p in team.logs], team.origin,
                                 robot_radius_m=team.robot_radius_m, detector_sigma_xy_m=team.sigma_xy_m,
-                                detector_sigma_theta_rad=team.sigma_theta_rad, config_toml=config)
+                                detector_sigma_theta_rad=team.sigma_theta_rad, config_toml=config,
+                                teammates_in_scans=team.teammates_in_scans)
     t0 = time.perf_counter()
     while not mapper.done:
         mapper.step(1000)

@@ -146,6 +146,8 @@ def test_bad_team_folders_get_clear_messages(team_dir: Path, tmp_path: Path) -> 
     check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "initial_poses.a")
     (bad / "team.toml").write_text("origin = \n")
     check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "not valid TOML")
+    (bad / "team.toml").write_text("teammates_in_scans = 1\n")
+    check_bad(("team", str(bad), "-o", out, "-q"), "team.toml", "teammates_in_scans", "true or false")
 
 
 def test_odd_but_valid_teams_run_with_a_message(tmp_path: Path) -> None:
@@ -243,6 +245,30 @@ def test_encounters_that_contradict_the_map_are_warned_of(tmp_path: Path) -> Non
     assert good["rejected_encounters"] == 0 and bad["rejected_encounters"] >= 10, (good, bad)
     assert len(contradicted) == 1 and contradicted[0].startswith(f"{bad['rejected_encounters']} of 15 encounters"), contradicted
     assert not any("wrong place" in w for w in runs["good"]["warnings"]), runs["good"]["warnings"]
+
+
+def test_a_robot_does_not_join_where_a_robot_in_the_map_sees_through_it(tmp_path: Path) -> None:
+    # Without a's sighting, b joins where its scans fit a's map: b drives a's loops
+    # 8 s later, in a's view, but these logs are of one robot each, so a's beams pass
+    # where b stands. Declared as robots that show in each other's scans, the team
+    # refuses those matches and b never joins; undeclared (the default), it joins.
+    runs = {}
+    for flag in ("false", "true", None):
+        team = write_team(tmp_path / str(flag))
+        lines = [line for line in (team / "a.clf").read_text().splitlines() if not line.startswith("ROBOTSEEN")]
+        (team / "a.clf").write_text("\n".join(lines) + "\n")
+        (team / "team.toml").write_text('origin = "a"\n' + (f"teammates_in_scans = {flag}\n" if flag else ""))
+        out = tmp_path / f"{flag}-out"
+        r = run_cli("team", str(team), "-o", str(out), "--particles", "10", "-q")
+        assert r.returncode == 0, r.stderr
+        runs[flag] = json.loads((out / "run.json").read_text())
+    for flag in ("false", None):
+        b = runs[flag]["robots"]["b"]
+        assert b["joined_how"] == "overlap" and b["overlap"]["seen_through"] == 0, (flag, b)
+        assert runs[flag]["team"]["teammates_in_scans"] is False
+    b = runs["true"]["robots"]["b"]
+    assert not b["joined"] and b["overlap"]["seen_through"] >= 3 and b["overlap"]["tries"] > 3, b
+    assert runs["true"]["team"]["teammates_in_scans"] is True
 
 
 def test_a_team_defaults_to_the_team_particle_count_and_a_team_of_one_to_one_robots(team_dir: Path, tmp_path: Path) -> None:

@@ -123,6 +123,7 @@ class TeamMapper:
         initial_poses: Mapping[str, _Pose] = ...,
         config_toml: str = "",
         config_source: str = "config",
+        teammates_in_scans: bool = False,
     ) -> TeamMapper: ...
     @staticmethod
     def incremental(
@@ -135,6 +136,7 @@ class TeamMapper:
         config_toml: str = "",
         config_source: str = "config",
         has_odometry: bool = True,
+        teammates_in_scans: bool = False,
     ) -> TeamMapper: ...
     @property
     def config_toml(self) -> str: ...

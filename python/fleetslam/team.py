@@ -7,6 +7,7 @@ A team dataset is a folder with one CARMEN log per robot (``<robot>.clf`` or
 
     origin = "robot0"          # the robot that seeds the map (default: the first name)
     robot_radius_m = 0.2       # robots are discs of this radius
+    teammates_in_scans = true  # they show in each other's scans (default false: unknown)
     [detector]                 # noise of the ROBOTSEEN measurements (std dev)
     sigma_xy_m = 0.03
     sigma_theta_rad = 0.02
@@ -40,7 +41,7 @@ CHUNK_EVENTS = 200
 #: Warnings printed in the summary; run.json has them all.
 MAX_PRINTED_WARNINGS = 5
 
-TEAM_KEYS = {"origin", "robot_radius_m", "detector", "initial_poses"}
+TEAM_KEYS = {"origin", "robot_radius_m", "teammates_in_scans", "detector", "initial_poses"}
 DETECTOR_KEYS = {"range_m", "sigma_xy_m", "sigma_theta_rad"}
 
 
@@ -51,6 +52,8 @@ class TeamDataset:
     logs: List[Tuple[str, Path]]
     origin: str
     robot_radius_m: float = 0.2
+    #: Whether the robots show in each other's scans (team.toml's `teammates_in_scans`).
+    teammates_in_scans: bool = False
     sigma_xy_m: float = 0.03
     sigma_theta_rad: float = 0.02
     initial_poses: Dict[str, Tuple[float, float, float]] = field(default_factory=dict)
@@ -62,6 +65,7 @@ class TeamDataset:
         return {
             "origin": self.origin,
             "robot_radius_m": self.robot_radius_m,
+            "teammates_in_scans": self.teammates_in_scans,
             "detector": {"sigma_xy_m": self.sigma_xy_m, "sigma_theta_rad": self.sigma_theta_rad},
             "initial_poses": {k: list(v) for k, v in self.initial_poses.items()},
         }
@@ -126,6 +130,10 @@ def read_team_toml(path: Path, team: TeamDataset, names: List[str]) -> None:
     radius = number(data, "robot_radius_m", "robot_radius_m")
     if radius is not None:
         team.robot_radius_m = radius
+    if "teammates_in_scans" in data:
+        if not isinstance(data["teammates_in_scans"], bool):
+            raise FormatError(path, f"must be true or false, got {data['teammates_in_scans']!r}", field="teammates_in_scans")
+        team.teammates_in_scans = data["teammates_in_scans"]
     detector = data.get("detector", {})
     if not isinstance(detector, dict):
         raise FormatError(path, "must be a table", field="detector")
@@ -192,6 +200,7 @@ def run_team(
         detector_sigma_theta_rad=team.sigma_theta_rad,
         initial_poses=team.initial_poses,
         config_toml=config_toml,
+        teammates_in_scans=team.teammates_in_scans,
     )
     config = parse_toml(mapper.config_toml)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -309,7 +318,8 @@ def run_team(
             "via": r["via"],
             "joined_how": join_how(r),
             "overlap": {"tries": r["overlap_tries"], "matches": r["overlap_matches"], "secs": r["overlap_secs"],
-                        "headings_searched": r["overlap_headings"], "match": r["overlap_match"],
+                        "headings_searched": r["overlap_headings"], "seen_through": r["overlap_seen_through"],
+                        "match": r["overlap_match"],
                         "check_of_encounter_join": r["overlap_check"]},
             "scans": r["scans"],
             "scans_in_map": r["scans_in_map"],

@@ -41,7 +41,7 @@ impl PyTeamMapper {
     /// `robots`: (name, CarmenLog) pairs; `initial_poses`: name -> (x, y, theta).
     #[new]
     #[pyo3(signature = (robots, origin, robot_radius_m = 0.2, detector_sigma_xy_m = 0.03, detector_sigma_theta_rad = 0.02,
-                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config"))]
+                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config", teammates_in_scans = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -53,6 +53,7 @@ impl PyTeamMapper {
         initial_poses: BTreeMap<String, (f64, f64, f64)>,
         config_toml: &str,
         config_source: &str,
+        teammates_in_scans: bool,
     ) -> PyResult<Self> {
         let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
         let logs: Vec<(String, std::sync::Arc<fleetslam::io::carmen::CarmenLog>)> =
@@ -64,7 +65,7 @@ impl PyTeamMapper {
                 guarded(&source, || logs.iter().map(|(n, l)| TeamRobotData::from_log(n, l, input)).collect::<Result<Vec<_>, _>>())
             })?
             .map_err(input_err)?;
-        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
+        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses, teammates_in_scans);
         let inner = guarded(&source, || TeamMapper::new(data, spec, config))?.map_err(team_err)?;
         Ok(PyTeamMapper { inner, source })
     }
@@ -74,7 +75,8 @@ impl PyTeamMapper {
     /// `TeamMapper::incremental`), `end_robot` and `finish`.
     #[staticmethod]
     #[pyo3(signature = (names, origin, robot_radius_m = 0.2, detector_sigma_xy_m = 0.03, detector_sigma_theta_rad = 0.02,
-                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config", has_odometry = true))]
+                        initial_poses = BTreeMap::new(), config_toml = "", config_source = "config", has_odometry = true,
+                        teammates_in_scans = false))]
     #[allow(clippy::too_many_arguments)]
     fn incremental(
         names: Vec<String>,
@@ -86,10 +88,11 @@ impl PyTeamMapper {
         config_toml: &str,
         config_source: &str,
         has_odometry: bool,
+        teammates_in_scans: bool,
     ) -> PyResult<Self> {
         let config = Config::from_toml(config_toml, config_source).map_err(|e| ConfigError::new_err(e.to_string()))?;
         let source = format!("team {}", names.join(", "));
-        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses);
+        let spec = spec(origin, robot_radius_m, detector_sigma_xy_m, detector_sigma_theta_rad, initial_poses, teammates_in_scans);
         let inner = TeamMapper::incremental(names, spec, config, has_odometry).map_err(team_err)?;
         Ok(PyTeamMapper { inner, source })
     }
@@ -301,6 +304,7 @@ impl PyTeamMapper {
             d.set_item("overlap_matches", r.overlap_matches)?;
             d.set_item("overlap_secs", r.overlap_secs)?;
             d.set_item("overlap_headings", r.overlap_headings)?;
+            d.set_item("overlap_seen_through", r.overlap_seen_through)?;
             let check = match r.overlap_check {
                 Some(c) => {
                     let m = PyDict::new_bound(py);
@@ -350,6 +354,7 @@ fn spec(
     sigma_xy_m: f64,
     sigma_theta_rad: f64,
     initial_poses: BTreeMap<String, (f64, f64, f64)>,
+    teammates_in_scans: bool,
 ) -> TeamSpec {
     TeamSpec {
         origin,
@@ -357,6 +362,7 @@ fn spec(
         detector_sigma_xy_m: sigma_xy_m,
         detector_sigma_theta_rad: sigma_theta_rad,
         initial_poses: initial_poses.into_iter().map(|(k, (x, y, t))| (k, Pose2::new(x, y, t))).collect(),
+        teammates_in_scans,
     }
 }
 

@@ -33,6 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         detector_sigma_xy_m: number(detector, "sigma_xy_m", 0.03),
         detector_sigma_theta_rad: number(detector, "sigma_theta_rad", 0.02),
         initial_poses: BTreeMap::new(),
+        teammates_in_scans: team.get("teammates_in_scans").and_then(|v| v.as_bool()).unwrap_or(false),
     };
     let t0 = Instant::now();
     let mut paths: Vec<_> = std::fs::read_dir(dir)?

@@ -96,7 +96,14 @@ fn spec() -> TeamSpec {
     for r in ["a", "b", "c"] {
         initial_poses.insert(r.to_string(), truth(r, 0.0));
     }
-    TeamSpec { origin: "a".into(), robot_radius_m: 0.2, detector_sigma_xy_m: 0.02, detector_sigma_theta_rad: 0.01, initial_poses }
+    TeamSpec {
+        origin: "a".into(),
+        robot_radius_m: 0.2,
+        detector_sigma_xy_m: 0.02,
+        detector_sigma_theta_rad: 0.01,
+        initial_poses,
+        teammates_in_scans: false,
+    }
 }
 
 fn team() -> Vec<TeamRobotData> {
@@ -316,6 +323,7 @@ fn convoy(mask_s: f64) -> f64 {
         detector_sigma_xy_m: 0.02,
         detector_sigma_theta_rad: 0.01,
         initial_poses: BTreeMap::new(),
+        teammates_in_scans: false,
     };
     let mut config = Config::default();
     config.filter.particles = 10;

@@ -257,7 +257,7 @@ class Node:
         return _native.TeamMapper.incremental(
             self.robots, team.origin, robot_radius_m=team.robot_radius_m, detector_sigma_xy_m=team.sigma_xy_m,
             detector_sigma_theta_rad=team.sigma_theta_rad, initial_poses=team.initial_poses,
-            config_toml=self.opts.config_toml)
+            config_toml=self.opts.config_toml, teammates_in_scans=team.teammates_in_scans)
 
     def _declare(self) -> None:
         team, me, s = self.opts.team, self.opts.robot, self.session

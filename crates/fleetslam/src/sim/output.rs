@@ -5,12 +5,13 @@ use super::config::DetectorConfig;
 use crate::geometry::Pose2;
 use std::fmt::Write as _;
 
-/// `team.toml`: the origin robot, the robots' radius, the detector's noise and each
-/// robot's true pose at its first scan (world frame).
+/// `team.toml`: the origin robot, the robots' radius, that they show in each other's
+/// scans (the simulated laser sees the other robots' discs), the detector's noise and
+/// each robot's true pose at its first scan (world frame).
 pub fn team_toml(names: &[String], radius_m: f64, detector: &DetectorConfig, initial_poses: &[Pose2]) -> String {
     let mut s = String::from("# fleetslam simulator: the team of this dataset\n");
     let origin = names.first().map(String::as_str).unwrap_or("robot0");
-    let _ = writeln!(s, "origin = \"{origin}\"\nrobot_radius_m = {}\n", toml_float(radius_m));
+    let _ = writeln!(s, "origin = \"{origin}\"\nrobot_radius_m = {}\nteammates_in_scans = true\n", toml_float(radius_m));
     let _ = writeln!(
         s,
         "[detector]\nrange_m = {}\nsigma_xy_m = {}\nsigma_theta_rad = {}\n",
@@ -67,6 +68,7 @@ mod tests {
         let t = team_toml(&["robot0".into(), "robot1".into()], 0.2, &DetectorConfig::default(), &[odom, laser]);
         let v: toml::Value = toml::from_str(&t).unwrap();
         assert_eq!(v["origin"].as_str(), Some("robot0"));
+        assert_eq!(v["teammates_in_scans"].as_bool(), Some(true));
         assert_eq!(v["detector"]["range_m"].as_float(), Some(8.0));
         assert_eq!(v["initial_poses"]["robot1"].as_array().unwrap().len(), 3);
     }

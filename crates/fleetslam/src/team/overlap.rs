@@ -27,7 +27,10 @@
 //!    of the points on the map's walls, at most `overlap_max_conflict` of its beams
 //!    contradicted by the map (an end point in the map's free space, a beam through
 //!    its walls: a room like another, but another), and its spread (below) at most
-//!    `MAX_SIGMA_M` and `MAX_SIGMA_RAD`.
+//!    `MAX_SIGMA_M` and `MAX_SIGMA_RAD`. Where the robots show in each other's scans
+//!    (team.toml's `teammates_in_scans`), nor may a robot in the map see through it
+//!    there, nor it through one (`seen_through`): a place like another, where the
+//!    robots stand otherwise.
 //! 5. **Verification.** After a counted match, the robot's next queries (every
 //!    `overlap_every / 2` kept scans) are matched near where it puts them (0.5 m,
 //!    0.1 rad), against the same map; `overlap_verify` counted matches in a row that
@@ -97,6 +100,14 @@ const MAX_PEAKS: usize = 2;
 const PEAK_FRACTION: f64 = 0.5;
 /// Stream key of the join noise of overlap joins.
 const OVERLAP_KEY: u64 = 0x4F56_4552_0000_0000;
+/// A robot in the map sees through a match's place when at least this many of its
+/// beams aimed at the robot's disc there, and more than half of them, end beyond it.
+const SEEN_THROUGH_MIN_BEAMS: usize = 3;
+/// A beam ends beyond a disc when it ends this much past the disc's far side (the
+/// poses' error).
+const SEEN_THROUGH_MARGIN_M: f64 = 0.1;
+/// A teammate's scan is compared only when it is this close in time to the match's.
+const SEEN_THROUGH_MAX_DT_S: f64 = 0.5;
 
 /// One robot's place recognition so far.
 #[derive(Clone, Debug, Default)]
@@ -111,6 +122,9 @@ pub(super) struct OverlapState {
     pub(super) secs: f64,
     /// Headings searched, over all tries.
     pub(super) headings: u64,
+    /// Matches that did not count because a robot in the map saw through the robot
+    /// there, or it through one (`seen_through`).
+    pub(super) seen_through: u32,
     /// For a robot that joined at an encounter: where its scans fit the map then.
     pub(super) check: Option<OverlapCheck>,
 }
@@ -350,6 +364,10 @@ impl TeamMapper {
         if conflict > team.overlap_max_conflict {
             return None;
         }
+        if self.spec.teammates_in_scans && self.seen_through(r, p, &pose) {
+            self.robots[r].overlap.seen_through += 1;
+            return None;
+        }
         let (hessian, _) = normal_equations(&fine, points, &pose, lodometry.refine_residual_scale_m)?;
         let scale = self.config.loops.match_points / points.len() as f64;
         let info = hessian.map(|row| row.map(|v| v * scale));
@@ -433,6 +451,42 @@ impl TeamMapper {
         self.start_instances(r, p, &poses, JoinInfo { stamp_secs: stamp, via: Via::Overlap(join) });
     }
 
+    /// Whether robot r at `pose` (map frame) at its kept position p contradicts what
+    /// the robots in the map saw then: a joined robot's scan nearest in time (within
+    /// SEEN_THROUGH_MAX_DT_S) sees through r's disc there, or r's own scan sees through that
+    /// robot's (`sees_through`). Each robot at the scan's time: the best particle's
+    /// pose at its nearest path node, moved on by its motion source. Two discs that
+    /// overlap are left alone (`sees_through`).
+    fn seen_through(&self, r: usize, p: usize, pose: &Pose2) -> bool {
+        let radius = self.spec.robot_radius_m;
+        let sensor = SensorConfig { clear_on_no_return: true, ..self.config.sensor.clone() };
+        let me = &self.robots[r];
+        let t = me.kept_stamp(p);
+        // r at time s: the match's pose moved on by r's motion source.
+        let me_at = |s: f64| *pose * me.kept_pose(p).between(&me.motion_at(s));
+        let my_scan = me.records[me.kept[p]].prepare(&sensor);
+        (0..self.robots.len()).filter(|&q| q != r && self.robots[q].join.is_some()).any(|q| {
+            let other = &self.robots[q];
+            let path = self.filter_path(q);
+            let stamp = |i: u32| other.stamps[i as usize];
+            let Some(&(node, at)) = path.iter().min_by(|a, b| (stamp(a.0) - t).abs().total_cmp(&(stamp(b.0) - t).abs())) else {
+                return false;
+            };
+            let other_at = |s: f64| at * other.motion_poses[node as usize].between(&other.motion_at(s));
+            // q's scan nearest t among those read (stamps may go backwards).
+            let Some((j, &tj)) = other.stamps.iter().enumerate().min_by(|a, b| (a.1 - t).abs().total_cmp(&(b.1 - t).abs()))
+            else {
+                return false;
+            };
+            if (tj - t).abs() > SEEN_THROUGH_MAX_DT_S {
+                return false;
+            }
+            let their_scan = other.records[j].prepare(&sensor);
+            sees_through(&other_at(tj), &their_scan, &me_at(tj), radius)
+                || sees_through(&me_at(t), &my_scan, &other_at(t), radius)
+        })
+    }
+
     /// The joined robots' scan nearest `pose` on the best particle, and `pose` in
     /// its frame.
     fn overlap_anchor(&self, r: usize, pose: &Pose2) -> Option<(usize, usize, Pose2)> {
@@ -479,6 +533,54 @@ fn conflict_share(grid: &TiledGrid, fine: &SurfaceField, beams: &[Beam], pose: &
         })
         .count();
     conflicts as f64 / beams.len() as f64
+}
+
+/// Whether a robot at `observer` (map frame) with `scan` sees through a disc of
+/// `radius_m` round `seen`'s position: at least SEEN_THROUGH_MIN_BEAMS of its beams
+/// (returns and no-returns) aimed at the disc, and more than half of them, end more
+/// than SEEN_THROUGH_MARGIN_M beyond it. A robot there would have stopped them. A
+/// beam stopped short of the disc (something between) says nothing; nor do discs
+/// that overlap (the observer's own body).
+fn sees_through(observer: &Pose2, scan: &PreparedScan, seen: &Pose2, radius_m: f64) -> bool {
+    if (observer.x - seen.x).hypot(observer.y - seen.y) < 2.0 * radius_m {
+        return false;
+    }
+    let to_world = observer.transform();
+    let origin = to_world.apply(scan.origin_in_robot.0, scan.origin_in_robot.1);
+    let ends = scan.hits_in_robot.iter().chain(&scan.clear_ends_in_robot).map(|&(x, y)| to_world.apply(x, y));
+    let (through, aimed) = beams_through_disc(origin, ends, (seen.x, seen.y), radius_m);
+    through >= SEEN_THROUGH_MIN_BEAMS && 2 * through > aimed
+}
+
+/// Of the beams from `origin` to each of `ends` whose line passes within `radius_m`
+/// of `centre`, the centre more than `radius_m` ahead of the origin along it: (how
+/// many end more than SEEN_THROUGH_MARGIN_M beyond the disc's far side, how many).
+fn beams_through_disc(
+    origin: (f64, f64),
+    ends: impl Iterator<Item = (f64, f64)>,
+    centre: (f64, f64),
+    radius_m: f64,
+) -> (usize, usize) {
+    let (cx, cy) = (centre.0 - origin.0, centre.1 - origin.1);
+    let (mut through, mut aimed) = (0, 0);
+    for (ex, ey) in ends {
+        let (dx, dy) = (ex - origin.0, ey - origin.1);
+        let length = dx.hypot(dy);
+        if length == 0.0 {
+            continue;
+        }
+        // The centre's distance along the beam and off it.
+        let along = (cx * dx + cy * dy) / length;
+        let off = (cx * dy - cy * dx) / length;
+        if along <= radius_m || off.abs() > radius_m {
+            continue;
+        }
+        aimed += 1;
+        if length > along + radius_m + SEEN_THROUGH_MARGIN_M {
+            through += 1;
+        }
+    }
+    (through, aimed)
 }
 
 /// Adds the directions (turned by `theta`) of the pieces of wall between
@@ -649,6 +751,54 @@ mod tests {
             let nearest = headings.iter().map(|&h| normalize_angle(h - turn).abs()).fold(f64::INFINITY, f64::min);
             assert!(nearest <= COARSE_ANGLE_STEP_RAD, "{turn}: nearest {nearest}");
         }
+    }
+
+    /// A 180° scan at 1° from the origin, facing +x, in a 10 m square room, with a
+    /// disc of `radius` at each of `discs` (centres) in it.
+    fn scan_in_room(discs: &[(f64, f64)], radius: f64) -> PreparedScan {
+        let ranges: Vec<f32> = (0..181)
+            .map(|i| {
+                let a = (-90.0 + i as f64).to_radians();
+                let (dx, dy) = (a.cos(), a.sin());
+                let wall = [dx, dy].iter().filter(|d| d.abs() > 1e-12).map(|d| 5.0 / d.abs()).fold(f64::INFINITY, f64::min);
+                let disc = discs
+                    .iter()
+                    .filter_map(|&(cx, cy)| {
+                        let along = cx * dx + cy * dy;
+                        let off2 = cx * cx + cy * cy - along * along;
+                        (along > 0.0 && off2 <= radius * radius).then(|| along - (radius * radius - off2).sqrt())
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                wall.min(disc) as f32
+            })
+            .collect();
+        let sensor = SensorConfig { clear_on_no_return: true, ..SensorConfig::default() };
+        PreparedScan::new(&ranges, -std::f64::consts::FRAC_PI_2, 1f64.to_radians(), 20.0, &Pose2::IDENTITY, &sensor)
+    }
+
+    #[test]
+    fn a_robot_sees_through_a_disc_where_nothing_stands_but_not_through_one_that_does() {
+        let (me, r) = (Pose2::IDENTITY, 0.2);
+        let there = Pose2::new(3.0, 0.5, 1.0);
+        // Empty room: about 2 asin(0.2 / 3.04) = 7.5 beams aimed at the disc, all past it.
+        let empty = scan_in_room(&[], r);
+        let ends = || empty.hits_in_robot.iter().copied();
+        let (through, aimed) = beams_through_disc((0.0, 0.0), ends(), (there.x, there.y), r);
+        assert!((7..=8).contains(&aimed) && through == aimed, "{through} of {aimed}");
+        assert!(sees_through(&me, &empty, &there, r));
+        // A robot standing there stops them.
+        let seen = scan_in_room(&[(3.0, 0.5)], r);
+        assert_eq!(beams_through_disc((0.0, 0.0), seen.hits_in_robot.iter().copied(), (3.0, 0.5), r), (0, aimed));
+        assert!(!sees_through(&me, &seen, &there, r));
+        // Something in between hides the place: no beam says anything of it.
+        let hidden = scan_in_room(&[(1.5, 0.25)], 0.3);
+        assert!(!sees_through(&me, &hidden, &there, r));
+        // A place behind the laser, or a disc on the observer's own body, is not seen.
+        assert!(!sees_through(&me, &empty, &Pose2::new(-3.0, 0.0, 0.0), r));
+        assert!(!sees_through(&me, &empty, &Pose2::new(0.3, 0.0, 0.0), r));
+        // The observer's pose turns and moves its beams: turned a half turn, it looks away.
+        assert!(!sees_through(&Pose2::new(0.0, 0.0, std::f64::consts::PI), &empty, &there, r));
+        assert!(sees_through(&Pose2::new(-1.0, 0.0, 0.0), &empty, &Pose2::new(2.0, 0.5, 0.0), r));
     }
 
     #[test]

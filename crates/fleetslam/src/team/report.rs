@@ -35,6 +35,9 @@ pub struct RobotReport {
     pub overlap_secs: f64,
     /// Headings searched over all its tries.
     pub overlap_headings: u64,
+    /// Matches that did not count because a robot in the map saw through it there,
+    /// or it through one (team.toml's `teammates_in_scans`).
+    pub overlap_seen_through: u32,
     /// Joined at an encounter: where its scans fit the map then.
     pub overlap_check: Option<OverlapCheck>,
 }
@@ -218,6 +221,7 @@ impl TeamMapper {
                     overlap_matches: robot.overlap.matches,
                     overlap_secs: robot.overlap.secs,
                     overlap_headings: robot.overlap.headings,
+                    overlap_seen_through: robot.overlap.seen_through,
                     overlap_check: robot.overlap.check,
                 }
             })

@@ -16,6 +16,13 @@ pub struct TeamSpec {
     pub detector_sigma_theta_rad: f64,
     /// Each robot's pose at its first scan, in one common frame (known mode).
     pub initial_poses: BTreeMap<String, Pose2>,
+    /// Whether the robots show in each other's scans (their lasers see the others'
+    /// bodies, as the simulator's do). Then a match that would join a robot where a
+    /// robot in the map sees through it, or where its own scan sees through one, does
+    /// not count (`team/overlap.rs`). False when unknown: a laser mounted above the
+    /// other robots, or a team cut from one robot's log (`bench/real_team.py`), whose
+    /// robots are that robot at other times.
+    pub teammates_in_scans: bool,
 }
 
 /// One robot's data.
