@@ -39,10 +39,8 @@ def main() -> int:
         simulate_team(folder, duration_s=args.duration, seed=1, progress=False)
     team = load_team(folder)
     config = load_config(None, {"filter": {"particles": args.particles}})
-    mapper = _native.TeamMapper([(n, _native.read_carmen(p)) for n, p in team.logs], team.origin,
-                                robot_radius_m=team.robot_radius_m, detector_sigma_xy_m=team.sigma_xy_m,
-                                detector_sigma_theta_rad=team.sigma_theta_rad, config_toml=config,
-                                teammates_in_scans=team.teammates_in_scans)
+    mapper = _native.TeamMapper([(n, _native.read_carmen(p)) for n, p in team.logs], team.origin, config_toml=config,
+                                **team.mapper_spec())
     t0 = time.perf_counter()
     while not mapper.done:
         mapper.step(1000)

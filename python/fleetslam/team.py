@@ -70,6 +70,16 @@ class TeamDataset:
             "initial_poses": {k: list(v) for k, v in self.initial_poses.items()},
         }
 
+    def mapper_spec(self) -> Dict[str, Any]:
+        """The spec as `_native.TeamMapper`'s keyword arguments (and `incremental`'s)."""
+        return {
+            "robot_radius_m": self.robot_radius_m,
+            "detector_sigma_xy_m": self.sigma_xy_m,
+            "detector_sigma_theta_rad": self.sigma_theta_rad,
+            "initial_poses": self.initial_poses,
+            "teammates_in_scans": self.teammates_in_scans,
+        }
+
 
 def load_team(folder: Path, *, origin: Optional[str] = None) -> TeamDataset:
     """Finds the logs of a team folder and reads its team.toml; raises FormatError
@@ -192,16 +202,7 @@ def run_team(
     logs = [(name, team.preloaded[name] if team.preloaded is not None else _native.read_carmen(path)) for name, path in team.logs]
     t_read = time.perf_counter()
     rss = {"read": peak_rss_bytes()}
-    mapper = _native.TeamMapper(
-        logs,
-        team.origin,
-        robot_radius_m=team.robot_radius_m,
-        detector_sigma_xy_m=team.sigma_xy_m,
-        detector_sigma_theta_rad=team.sigma_theta_rad,
-        initial_poses=team.initial_poses,
-        config_toml=config_toml,
-        teammates_in_scans=team.teammates_in_scans,
-    )
+    mapper = _native.TeamMapper(logs, team.origin, config_toml=config_toml, **team.mapper_spec())
     config = parse_toml(mapper.config_toml)
     outdir.mkdir(parents=True, exist_ok=True)
     write_config(outdir, mapper.config_toml)

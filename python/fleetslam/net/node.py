@@ -254,10 +254,8 @@ class Node:
         if team.origin not in self.robots:
             raise FormatError(self.opts.data / "team.toml", f"robot {team.origin!r} is not in the team", field="origin")
         self.spec = team
-        return _native.TeamMapper.incremental(
-            self.robots, team.origin, robot_radius_m=team.robot_radius_m, detector_sigma_xy_m=team.sigma_xy_m,
-            detector_sigma_theta_rad=team.sigma_theta_rad, initial_poses=team.initial_poses,
-            config_toml=self.opts.config_toml, teammates_in_scans=team.teammates_in_scans)
+        return _native.TeamMapper.incremental(self.robots, team.origin, config_toml=self.opts.config_toml,
+                                              **team.mapper_spec())
 
     def _declare(self) -> None:
         team, me, s = self.opts.team, self.opts.robot, self.session
